@@ -1,0 +1,34 @@
+# The sgtm service graph: one entry per process. `sgtm up` reads this file natively (it
+# interpolates ${VAR:-default} as docker compose does, starts the entries in dependency order,
+# waits for each one's liveliness, restarts per `restart`, prefixes logs with the entry name).
+# It is valid docker compose too: the image is built from ./Dockerfile and every container
+# uses the host network, so the loopback endpoints work unchanged.
+#
+# Variables: SGTM_BUS (Zenoh endpoint, default tcp/127.0.0.1:7447), SGTM_CELL (key prefix
+# sgtm/<cell>/, default "default"), SGTM_RECORD (the MCAP file the recorder writes; `sgtm up`
+# sets it to --record or a new file under runs/).
+# Labels: sgtm.role=router marks the router (the first entry); sgtm.service names the
+# liveliness token to wait for when it differs from the entry name.
+name: sgtm
+
+x-sgtm: &sgtm
+  image: sgtm:latest
+  build: .
+  network_mode: host
+  environment:
+    SGTM_BUS: ${SGTM_BUS:-tcp/127.0.0.1:7447}
+    SGTM_CELL: ${SGTM_CELL:-default}
+
+services:
+  bus:
+    <<: *sgtm
+    command: ["sgtm", "bus"]
+    restart: always
+    labels:
+      sgtm.role: router
+
+  recorder:
+    <<: *sgtm
+    command: ["sgtm", "record", "--out", "${SGTM_RECORD:-runs/recording.mcap}"]
+    depends_on: [bus]
+    restart: on-failure

@@ -1,0 +1,154 @@
+"""Reads compose.yaml (the docker compose format) into the entries the launcher starts."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+RESTART_POLICIES = ("no", "always", "unless-stopped", "on-failure")
+
+
+class ComposeError(ValueError):
+    pass
+
+
+@dataclass
+class Entry:
+    name: str
+    command: list[str]
+    environment: dict[str, str] = field(default_factory=dict)
+    depends_on: list[str] = field(default_factory=list)
+    restart: str = "no"
+    max_restarts: int | None = None  # on-failure:N
+    labels: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def is_router(self) -> bool:
+        return self.labels.get("sgtm.role") == "router"
+
+    @property
+    def liveliness(self) -> str:
+        """The service name whose liveliness token says this entry is up."""
+        return self.labels.get("sgtm.service", self.name)
+
+
+_VAR = re.compile(r"\$(?:\$|\{(?P<braced>[^}]*)\}|(?P<plain>[A-Za-z_][A-Za-z0-9_]*))")
+
+
+def interpolate(s: str, env: Mapping[str, str]) -> str:
+    """Docker compose variable syntax: $VAR, ${VAR}, ${VAR:-default}, ${VAR-default},
+    ${VAR:?error}, ${VAR?error}, and $$ for a literal $."""
+
+    def sub(m: re.Match) -> str:
+        if m.group(0) == "$$":
+            return "$"
+        expr = m.group("braced") if m.group("braced") is not None else m.group("plain")
+        op = re.match(r"^([A-Za-z_][A-Za-z0-9_]*)(?:(:?[-?])(.*))?$", expr, re.S)
+        if not op:
+            raise ComposeError(f"bad variable expression ${{{expr}}}")
+        name, kind, arg = op.group(1), op.group(2), op.group(3) or ""
+        val = env.get(name)
+        unset_or_empty = val is None or val == ""
+        if kind == ":-":
+            return arg if unset_or_empty else val
+        if kind == "-":
+            return arg if val is None else val
+        if kind == ":?" and unset_or_empty or kind == "?" and val is None:
+            raise ComposeError(f"required variable {name} is not set: {arg}")
+        return val or ""
+
+    return _VAR.sub(sub, s)
+
+
+def _interp(obj: Any, env: Mapping[str, str]) -> Any:
+    if isinstance(obj, str):
+        return interpolate(obj, env)
+    if isinstance(obj, list):
+        return [_interp(x, env) for x in obj]
+    if isinstance(obj, dict):
+        return {k: _interp(v, env) for k, v in obj.items()}
+    return obj
+
+
+def _as_dict(v: Any, what: str) -> dict[str, str]:
+    """compose allows a map or a list of KEY=VALUE for environment and labels."""
+    if v is None:
+        return {}
+    if isinstance(v, dict):
+        return {str(k): "" if x is None else str(x) for k, x in v.items()}
+    if isinstance(v, list):
+        out = {}
+        for item in v:
+            k, _, x = str(item).partition("=")
+            out[k] = x
+        return out
+    raise ComposeError(f"{what} must be a map or a list of KEY=VALUE")
+
+
+def load(path: str | Path, env: Mapping[str, str]) -> list[Entry]:
+    """Parse and interpolate the compose file; entries in file order."""
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ComposeError(f"{path}: no such compose file") from None
+    except yaml.YAMLError as e:
+        raise ComposeError(f"{path}: not valid YAML: {e}") from None
+    services = (doc or {}).get("services")
+    if not isinstance(services, dict) or not services:
+        raise ComposeError(f"{path}: no `services:` map")
+    entries = []
+    for name, spec in services.items():
+        spec = _interp(spec or {}, env)
+        cmd = spec.get("command")
+        if not cmd:
+            raise ComposeError(f"{path}: service {name!r} has no command")
+        command = shlex.split(cmd) if isinstance(cmd, str) else [str(c) for c in cmd]
+        deps = spec.get("depends_on") or []
+        deps = list(deps.keys()) if isinstance(deps, dict) else list(deps)
+        restart = str(spec.get("restart", "no"))
+        policy, _, n = restart.partition(":")
+        if policy not in RESTART_POLICIES or (n and policy != "on-failure"):
+            raise ComposeError(f"{path}: service {name!r}: restart {restart!r} is not one of {', '.join(RESTART_POLICIES)}[:N]")
+        entries.append(Entry(
+            name=name,
+            command=command,
+            environment=_as_dict(spec.get("environment"), f"{name}.environment"),
+            depends_on=deps,
+            restart=policy,
+            max_restarts=int(n) if n else None,
+            labels=_as_dict(spec.get("labels"), f"{name}.labels"),
+        ))
+    names = {e.name for e in entries}
+    for e in entries:
+        for d in e.depends_on:
+            if d not in names:
+                raise ComposeError(f"{path}: service {e.name!r} depends on unknown service {d!r}")
+    return entries
+
+
+def start_order(entries: list[Entry]) -> list[Entry]:
+    """Dependencies first, otherwise file order; a cycle is an error."""
+    by_name = {e.name: e for e in entries}
+    done: list[Entry] = []
+    state: dict[str, str] = {}
+
+    def visit(e: Entry, chain: list[str]) -> None:
+        if state.get(e.name) == "done":
+            return
+        if state.get(e.name) == "visiting":
+            raise ComposeError(f"dependency cycle: {' -> '.join(chain + [e.name])}")
+        state[e.name] = "visiting"
+        for d in e.depends_on:
+            visit(by_name[d], chain + [e.name])
+        state[e.name] = "done"
+        done.append(e)
+
+    for e in entries:
+        visit(e, [])
+    return done

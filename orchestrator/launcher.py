@@ -1,0 +1,230 @@
+"""`sgtm up`: starts every entry of compose.yaml as its own process, prefixes its log lines with
+its name, waits for liveliness, restarts per policy, and stops them all on Ctrl-C or SIGTERM.
+
+Children are started with subprocess (fork+exec, never a bare fork of a process that holds a
+Zenoh session), each in its own process group so that stopping it stops all it started.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from orchestrator.compose import ComposeError, Entry, load, start_order
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+COLORS = ["36", "33", "35", "32", "34", "31", "96", "93", "95", "92"]
+
+
+def default_compose_file() -> Path:
+    local = Path.cwd() / "compose.yaml"
+    return local if local.exists() else REPO_ROOT / "compose.yaml"
+
+
+def resolve_command(cmd: list[str]) -> list[str]:
+    """`sgtm ...` and `python ...` run with this interpreter, so the launcher's environment
+    (its virtual environment) is the services' too."""
+    head, rest = cmd[0], cmd[1:]
+    if head == "sgtm":
+        return [sys.executable, "-m", "orchestrator.cli", *rest]
+    if head in ("python", "python3"):
+        return [sys.executable, *rest]
+    return cmd
+
+
+@dataclass
+class Child:
+    entry: Entry
+    color: str
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    next_start: float = 0.0
+    gave_up: bool = False
+    tail: list[str] = field(default_factory=list)
+
+
+class Launcher:
+    def __init__(self, compose_file: str | Path, env: dict[str, str], out: IO[str] = sys.stdout,
+                 cwd: str | Path | None = None):
+        self.compose_file = Path(compose_file)
+        self.env = env
+        self.entries = start_order(load(self.compose_file, env))
+        width = max(len(e.name) for e in self.entries)
+        self.width = width
+        self.children = [Child(e, COLORS[i % len(COLORS)]) for i, e in enumerate(self.entries)]
+        self.out = out
+        self.cwd = str(cwd or self.compose_file.parent)
+        self._out_lock = threading.Lock()
+        self.stopping = threading.Event()
+        self._color = hasattr(out, "isatty") and out.isatty()
+
+    # --- output -----------------------------------------------------------------------------
+
+    def say(self, name: str, line: str, color: str = "1") -> None:
+        prefix = f"{name:<{self.width}} |"
+        if self._color:
+            prefix = f"\x1b[{color}m{prefix}\x1b[0m"
+        with self._out_lock:
+            self.out.write(f"{prefix} {line}\n")
+            self.out.flush()
+
+    def _pump(self, child: Child, stream: IO[bytes]) -> None:
+        for raw in iter(stream.readline, b""):
+            line = raw.decode(errors="replace").rstrip("\n")
+            child.tail = (child.tail + [line])[-20:]
+            self.say(child.entry.name, line, child.color)
+        stream.close()
+
+    # --- processes --------------------------------------------------------------------------
+
+    def _start(self, child: Child) -> None:
+        env = os.environ | self.env | child.entry.environment | {"PYTHONUNBUFFERED": "1"}
+        cmd = resolve_command(child.entry.command)
+        child.proc = subprocess.Popen(
+            cmd, env=env, cwd=self.cwd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, start_new_session=True,
+        )
+        self.say(child.entry.name, f"started (pid {child.proc.pid}): {' '.join(child.entry.command)}", child.color)
+        threading.Thread(target=self._pump, args=(child, child.proc.stdout), daemon=True).start()
+
+    def _stop(self, child: Child, timeout: float = 10.0) -> None:
+        p = child.proc
+        if p is None or p.poll() is not None:
+            return
+        try:
+            os.killpg(p.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            return
+        try:
+            p.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.say(child.entry.name, f"did not stop within {timeout:g} s; killing", child.color)
+            try:
+                os.killpg(p.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            p.wait()
+        # anything it left in its group goes too
+        try:
+            os.killpg(p.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        self.say(child.entry.name, f"stopped (exit code {p.returncode})", child.color)
+
+    def _wait_alive(self, child: Child, bus, timeout: float) -> None:
+        """Block until the child's liveliness shows (the router: until a session connects)."""
+        from services.bus import Bus, BusError, MissingServices
+
+        deadline = time.monotonic() + timeout
+        while True:
+            if child.proc.poll() is not None:
+                tail = "\n".join(child.tail[-10:])
+                raise RuntimeError(f"{child.entry.name} exited with code {child.proc.returncode} while starting:\n{tail}")
+            left = deadline - time.monotonic()
+            try:
+                if bus is None:  # the router answers once a session can connect to it
+                    bus = Bus(self.env.get("SGTM_BUS"), cell=self.env.get("SGTM_CELL"), name="launcher",
+                              connect_timeout=min(0.5, max(left, 0)))
+                if not child.entry.is_router:
+                    bus.wait_for([child.entry.liveliness], timeout=min(0.5, max(left, 0)))
+                return bus
+            except (BusError, MissingServices) as e:
+                if time.monotonic() >= deadline:
+                    raise RuntimeError(f"{child.entry.name} did not come up within {timeout:g} s: {e}") from None
+
+    def _should_restart(self, child: Child, code: int) -> bool:
+        e = child.entry
+        if e.restart in ("always", "unless-stopped"):
+            return True
+        if e.restart == "on-failure" and code != 0:
+            return e.max_restarts is None or child.restarts < e.max_restarts
+        return False
+
+    # --- the whole life ---------------------------------------------------------------------
+
+    def up(self, ready_timeout: float = 60.0, on_ready=None) -> int:
+        """Start everything, supervise until stopped; returns the exit code for `sgtm up`."""
+        bus = None
+        try:
+            for child in self.children:
+                if self.stopping.is_set():
+                    return 130
+                self._start(child)
+                bus = self._wait_alive(child, bus, ready_timeout)
+                self.say(child.entry.name, "alive", child.color)
+            self.say("sgtm up", f"{len(self.children)} services alive: {', '.join(c.entry.name for c in self.children)}")
+            if on_ready:
+                on_ready()
+            self._supervise()
+            return 0
+        except RuntimeError as e:
+            self.say("sgtm up", f"error: {e}")
+            return 1
+        finally:
+            if bus is not None:
+                bus.close()
+            self.down()
+
+    def _supervise(self) -> None:
+        while not self.stopping.wait(0.2):
+            for child in self.children:
+                p = child.proc
+                if p is None or p.poll() is None or child.gave_up:
+                    continue
+                if child.next_start == 0.0:
+                    code = p.returncode
+                    if not self._should_restart(child, code):
+                        self.say(child.entry.name, f"exited with code {code}; restart policy {child.entry.restart!r}: not restarting", child.color)
+                        child.gave_up = True
+                        continue
+                    delay = min(0.5 * 2 ** child.restarts, 8.0)
+                    self.say(child.entry.name, f"exited with code {code}; restarting in {delay:g} s (policy {child.entry.restart!r})", child.color)
+                    child.next_start = time.monotonic() + delay
+                elif time.monotonic() >= child.next_start:
+                    child.restarts += 1
+                    child.next_start = 0.0
+                    self._start(child)
+
+    def down(self) -> None:
+        """Stop in reverse start order: services, then the recorder, then the router."""
+        for child in reversed(self.children):
+            self._stop(child)
+
+    def install_signal_handlers(self) -> None:
+        def on_signal(signum, _frame):
+            if not self.stopping.is_set():
+                self.say("sgtm up", f"{signal.Signals(signum).name}: stopping all services")
+            self.stopping.set()
+
+        signal.signal(signal.SIGINT, on_signal)
+        signal.signal(signal.SIGTERM, on_signal)
+
+
+def default_record_path() -> str:
+    return str(Path("runs") / time.strftime("%Y%m%d-%H%M%S.mcap"))
+
+
+def up_main(args) -> int:
+    from services.bus import bus_endpoints, default_cell
+
+    record = os.path.abspath(args.record or default_record_path())
+    env = {
+        "SGTM_BUS": ",".join(bus_endpoints(args.bus)),
+        "SGTM_CELL": default_cell(args.cell),
+        "SGTM_RECORD": record,
+    }
+    try:
+        launcher = Launcher(args.compose or default_compose_file(), env)
+    except ComposeError as e:
+        print(f"sgtm up: {e}", file=sys.stderr)
+        return 2
+    launcher.install_signal_handlers()
+    launcher.say("sgtm up", f"compose {launcher.compose_file}, bus {env['SGTM_BUS']}, cell {env['SGTM_CELL']}, recording to {record}")
+    return launcher.up(ready_timeout=args.wait)

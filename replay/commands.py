@@ -1,0 +1,168 @@
+"""`sgtm replay info | cat | play`: look into a recording and play it back on the bus."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from collections import OrderedDict
+from typing import Any
+
+import zenoh
+
+from replay.reader import Recording, RecordingError, warn_if_cut
+from schemas import codec, keys
+from schemas.messages import AnyMessage
+
+
+def _match(pattern: str | None, key: str) -> bool:
+    return pattern is None or zenoh.KeyExpr(pattern).intersects(zenoh.KeyExpr(key))
+
+
+def _iso(ns: int) -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S", time.gmtime(ns / 1e9)) + f".{(ns // 1_000_000) % 1000:03d}Z"
+
+
+def info(path: str) -> dict[str, Any]:
+    rec = Recording(path)
+    per_key: OrderedDict[str, dict[str, Any]] = OrderedDict()
+    first = last = None
+    total = 0
+    for r in rec:
+        k = per_key.setdefault(r.key, {"key": r.key, "schema": r.schema, "count": 0, "bytes": 0,
+                                       "first_ns": r.log_time_ns, "last_ns": r.log_time_ns})
+        k["count"] += 1
+        k["bytes"] += len(r.data)
+        k["last_ns"] = r.log_time_ns
+        first = r.log_time_ns if first is None else min(first, r.log_time_ns)
+        last = r.log_time_ns if last is None else max(last, r.log_time_ns)
+        total += 1
+    warn_if_cut(rec)
+    return {
+        "file": path,
+        "complete": rec.complete,
+        "messages": total,
+        "start_ns": first or 0,
+        "end_ns": last or 0,
+        "duration_s": ((last - first) / 1e9) if total else 0.0,
+        "metadata": rec.read_metadata(),
+        "keys": list(per_key.values()),
+    }
+
+
+def print_info(d: dict[str, Any]) -> None:
+    print(f"file:      {d['file']}{'' if d['complete'] else '  (cut short: not finished)'}")
+    print(f"messages:  {d['messages']}")
+    if d["messages"]:
+        print(f"span:      {_iso(d['start_ns'])} .. {_iso(d['end_ns'])}  ({d['duration_s']:.3f} s)")
+    for name, meta in d["metadata"].items():
+        print(f"metadata:  {name}: " + ", ".join(f"{k}={v}" for k, v in sorted(meta.items())))
+    if not d["keys"]:
+        return
+    w = max(len(k["key"]) for k in d["keys"])
+    ws = max(len(k["schema"] or "-") for k in d["keys"])
+    print(f"\n{'key':<{w}}  {'type':<{ws}}  {'count':>7}  {'MB':>9}  {'rate Hz':>8}")
+    for k in d["keys"]:
+        span = (k["last_ns"] - k["first_ns"]) / 1e9
+        rate = f"{(k['count'] - 1) / span:8.2f}" if span > 0 else f"{'-':>8}"
+        print(f"{k['key']:<{w}}  {k['schema'] or '-':<{ws}}  {k['count']:>7}  {k['bytes'] / 1e6:9.3f}  {rate}")
+
+
+def cat(path: str, key: str | None = None, limit: int | None = None, arrays: str = "summary", out=sys.stdout) -> int:
+    """Print each message decoded, one JSON object a line. Returns the number printed."""
+    rec = Recording(path)
+    n = 0
+    for r in rec:
+        if not _match(key, r.key):
+            continue
+        line: dict[str, Any] = {"log_time_ns": r.log_time_ns, "publish_time_ns": r.publish_time_ns, "key": r.key}
+        try:
+            msg = codec.decode(r.data, keys.type_of(r.key) or AnyMessage)
+            line["message"] = codec.to_plain(msg, arrays=arrays)
+        except codec.SchemaError as e:
+            line |= {"error": str(e), "bytes": len(r.data)}
+        out.write(json.dumps(line) + "\n")
+        n += 1
+        if limit is not None and n >= limit:
+            break
+    warn_if_cut(rec)
+    return n
+
+
+def play(path: str, bus_arg: str | None, rate: float | None, key: str | None = None, to_cell: str | None = None,
+         quiet: bool = False) -> int:
+    """Republish every message in log-time order with its relative timing (`rate` x), or as fast
+    as possible when `rate` is None. Returns the number published."""
+    from services.bus import Bus
+
+    rec = Recording(path)
+    bus = Bus(bus_arg, name="replay")
+    n = 0
+    t0_log = t0_wall = None
+    try:
+        for r in rec:
+            if not _match(key, r.key):
+                continue
+            if rate is not None:
+                if t0_log is None:
+                    t0_log, t0_wall = r.log_time_ns, time.monotonic()
+                due = t0_wall + (r.log_time_ns - t0_log) / 1e9 / rate
+                delay = due - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            bus.put(keys.with_cell(r.key, to_cell) if to_cell else r.key, r.data)
+            n += 1
+        time.sleep(0.2)  # let the router deliver the tail before the session closes
+    finally:
+        bus.close()
+    warn_if_cut(rec)
+    if not quiet:
+        print(f"played {n} messages from {path}", file=sys.stderr)
+    return n
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="inspect, play back, regression-test and view recordings")
+    rs = p.add_subparsers(dest="replay_cmd", required=True)
+
+    pi = rs.add_parser("info", help="keys, types, counts and time span of a recording")
+    pi.add_argument("file")
+    pi.add_argument("--json", action="store_true", help="one JSON object")
+
+    pc = rs.add_parser("cat", help="decoded messages, one JSON object a line")
+    pc.add_argument("file")
+    pc.add_argument("--key", default=None, help="only keys matching this key expression (e.g. 'sgtm/*/motion/**')")
+    pc.add_argument("--limit", type=int, default=None)
+    pc.add_argument("--arrays", choices=["summary", "full"], default="summary", help="print arrays as a summary or in full")
+
+    pp = rs.add_parser("play", help="republish a recording on the bus with its timing")
+    pp.add_argument("file")
+    pp.add_argument("--bus", default=None, help="Zenoh endpoint(s) (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
+    g = pp.add_mutually_exclusive_group()
+    g.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
+    g.add_argument("--as-fast-as-possible", action="store_true", help="ignore the recorded timing")
+    pp.add_argument("--key", default=None, help="only keys matching this key expression")
+    pp.add_argument("--to-cell", default=None, help="publish into another cell's keys")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        if args.replay_cmd == "info":
+            d = info(args.file)
+            print(json.dumps(d, indent=2)) if args.json else print_info(d)
+            return 0
+        if args.replay_cmd == "cat":
+            cat(args.file, key=args.key, limit=args.limit, arrays=args.arrays)
+            return 0
+        if args.replay_cmd == "play":
+            if args.rate is not None and args.rate <= 0:
+                raise SystemExit("--rate must be positive")
+            play(args.file, args.bus, None if args.as_fast_as_possible else args.rate, key=args.key, to_cell=args.to_cell)
+            return 0
+    except RecordingError as e:
+        print(f"sgtm replay: {e}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:
+        return 0
+    raise AssertionError(args.replay_cmd)

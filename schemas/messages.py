@@ -1,0 +1,341 @@
+"""Every message type the system exchanges, each declared once, typed and versioned.
+
+Conventions:
+- every message is a MessagePack map whose `type` field is "<Name>/<version>";
+- `stamp_ns` is the sender's wall clock (ns since the epoch) when it was sent;
+- requests carry an `id`; a reply carries the `id` of the request it answers;
+- pixels are (u, v) = (column, row) in the frame they refer to, floats, origin top-left;
+- world points are (x, y, z) in metres in the table frame: origin at the table centre on its
+  surface, x to the right of the image, y away from the robot, z up;
+- arrays travel as `Array` (dtype, shape, raw bytes).
+Bump a class's version in its tag whenever its fields change meaning or shape.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Optional, Union
+
+import msgspec
+
+from schemas.codec import Array
+
+Pixel = tuple[float, float]
+Point3 = tuple[float, float, float]
+BoxXYXY = tuple[float, float, float, float]
+
+
+class Message(msgspec.Struct, kw_only=True, tag_field="type", forbid_unknown_fields=True):
+    stamp_ns: int = 0
+
+
+# --- generic --------------------------------------------------------------------------------
+
+
+class ErrorReply(Message, kw_only=True, tag="ErrorReply/1"):
+    """The reply to a request that could not be served: malformed, or the handler failed."""
+
+    id: str  # the request's id, "" when it could not be read from the payload
+    service: str
+    reason: str
+    kind: Literal["malformed", "failed", "refused"] = "failed"
+
+
+class Ping(Message, kw_only=True, tag="Ping/1"):
+    id: str
+    text: str = ""
+
+
+class Pong(Message, kw_only=True, tag="Pong/1"):
+    id: str
+    service: str
+    text: str = ""
+
+
+# --- camera ---------------------------------------------------------------------------------
+
+
+class Intrinsics(msgspec.Struct, forbid_unknown_fields=True):
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+
+class FrameRequest(Message, kw_only=True, tag="FrameRequest/1"):
+    id: str
+
+
+class CameraFrame(Message, kw_only=True, tag="CameraFrame/1"):
+    """One RGB-D frame. depth is metres along the optical axis, 0 where unknown."""
+
+    id: str = ""  # the FrameRequest it answers, "" for a streamed frame
+    seq: int
+    rgb: Array  # H x W x 3 uint8
+    depth: Array  # H x W float32
+    intrinsics: Intrinsics
+    camera_pose: list[list[float]]  # 4 x 4 world_from_camera (camera: x right, y down, z forward)
+    source: str = ""  # "mujoco", "files:<path>", a camera serial
+
+
+# --- detection ------------------------------------------------------------------------------
+
+
+class Box(msgspec.Struct, forbid_unknown_fields=True):
+    cls: Literal["endpoint", "knot"]
+    box: BoxXYXY  # x0, y0, x1, y1 in pixels
+    score: float
+
+
+class DetectRequest(Message, kw_only=True, tag="DetectRequest/1"):
+    id: str
+    frame: CameraFrame
+    threshold: Optional[float] = None  # None: the service's operating threshold
+
+
+class DetectResult(Message, kw_only=True, tag="DetectResult/1"):
+    id: str
+    frame_seq: int
+    boxes: list[Box]
+    threshold: float
+
+
+# --- tracing --------------------------------------------------------------------------------
+
+TraceStatus = Literal["TRACE_CERTAIN", "TRACE_UNCERTAIN", "TRACE_OFF_CABLE"]
+
+
+class TraceRequest(Message, kw_only=True, tag="TraceRequest/1"):
+    id: str
+    frame: CameraFrame
+    start: Pixel
+    mode: Literal["knot", "endpoint"]
+    targets: list[Box] = []  # knot mode: stop on entering one of these
+
+
+class TraceResult(Message, kw_only=True, tag="TraceResult/1"):
+    id: str
+    status: TraceStatus
+    paths: list[list[Pixel]]  # every final candidate path, best first
+    best: int  # index into paths of the chosen one, -1 when none
+    end_box: BoxXYXY  # box fitted to the end points of all final paths
+    target: int = -1  # knot mode: index of the target box the best path entered
+    length_m: float = 0.0  # length of the best path along the cable
+    reason: str = ""
+
+
+# --- cage-pinch -----------------------------------------------------------------------------
+
+NetworkStatus = Literal["NETWORK_CERTAIN", "NETWORK_UNCERTAIN"]
+
+
+class CagePinchRequest(Message, kw_only=True, tag="CagePinchRequest/1"):
+    id: str
+    frame: CameraFrame
+    crop_box: BoxXYXY  # the knot's box, pixels
+    trace_tail: list[Pixel]  # the trace's last points, entering the knot
+    want_heatmaps: bool = False
+
+
+class CagePinchResult(Message, kw_only=True, tag="CagePinchResult/1"):
+    id: str
+    status: NetworkStatus
+    cage: Pixel
+    pinch: Pixel
+    cage_score: float
+    pinch_score: float
+    kappa: float
+    heatmaps: Optional[Array] = None  # 2 x h x w float32 (cage, pinch) over crop_box
+
+
+# --- motion primitives (world frame) --------------------------------------------------------
+
+Arm = Literal["left", "right"]
+
+
+class CagePinchDilation(Message, kw_only=True, tag="CagePinchDilation/1"):
+    """Cage one point, pinch another, pull apart to `separation_m` with the wrist's sinusoidal
+    motion, then lay the cable down forward."""
+
+    id: str
+    cage: Point3
+    pinch: Point3
+    separation_m: float  # final distance between the grippers
+    cage_arm: Optional[Arm] = None  # None: the motion service picks by reach
+    lift_m: float = 0.03
+    wrist_amplitude_rad: float = 0.35
+    wrist_frequency_hz: float = 3.0
+    layout_forward_m: float = 0.15
+
+
+class PartialCagePinchDilation(Message, kw_only=True, tag="PartialCagePinchDilation/1"):
+    """Like CagePinchDilation but pulled only `extra_m` beyond the starting separation."""
+
+    id: str
+    cage: Point3
+    pinch: Point3
+    extra_m: float = 0.05
+    cage_arm: Optional[Arm] = None
+    lift_m: float = 0.03
+
+
+class ReidemeisterMove(Message, kw_only=True, tag="ReidemeisterMove/1"):
+    """Grasp near both ends, lift up and out into a large U, lay it out in a wide U."""
+
+    id: str
+    left_grasp: Point3
+    right_grasp: Point3
+    lift_m: float = 0.35
+    spread_m: float = 0.9
+
+
+class IncrementalReidemeisterStage(Message, kw_only=True, tag="IncrementalReidemeisterStage/1"):
+    """One stage of a Reidemeister move cut into `n_stages`; the policy looks between stages.
+    Stage 0 grasps; the last stage lays the cable out and releases."""
+
+    id: str
+    left_grasp: Point3
+    right_grasp: Point3
+    stage: int
+    n_stages: int = 4
+    lift_m: float = 0.35
+    spread_m: float = 0.9
+
+
+class Exposure(Message, kw_only=True, tag="Exposure/1"):
+    """Pull a segment that leaves the workspace toward `target`."""
+
+    id: str
+    grasp: Point3
+    target: Point3
+    arm: Optional[Arm] = None
+
+
+class ResetWorld(Message, kw_only=True, tag="ResetWorld/1"):
+    """Reset the (simulated) world to the initial state of (tier, seed)."""
+
+    id: str
+    tier: int
+    seed: int
+
+
+PrimitiveCommand = Union[
+    CagePinchDilation,
+    PartialCagePinchDilation,
+    ReidemeisterMove,
+    IncrementalReidemeisterStage,
+    Exposure,
+    ResetWorld,
+]
+
+
+class PrimitiveResult(Message, kw_only=True, tag="PrimitiveResult/1"):
+    id: str
+    primitive: str  # the command's type, e.g. "CagePinchDilation/1"
+    status: Literal["ok", "error"]
+    reason: str = ""  # why it was refused or failed
+    robot_time_s: float = 0.0  # duration of the motion at the robot's speeds
+    grasped: list[bool] = []  # per grasp attempted, whether it closed on cable
+
+
+# --- world state and ground truth (simulation) ----------------------------------------------
+
+
+class SimState(Message, kw_only=True, tag="SimState/1"):
+    """The simulated world's state after a motion: enough for sensing to render it."""
+
+    seq: int
+    sim_time_s: float
+    tier: int
+    seed: int
+    cable: Array  # N x 3 float64 vertex positions, world frame
+    qpos: Array  # full MuJoCo qpos, float64
+    mocap_pos: Array  # G x 3 float64
+    mocap_quat: Array  # G x 4 float64
+    render_seed: int = 0  # lighting / noise variation of the scene
+
+
+class KnotTruth(msgspec.Struct, forbid_unknown_fields=True):
+    kind: Literal["overhand", "figure8", "other"]
+    arc: tuple[int, int]  # vertex index range along the cable
+    cage: Point3
+    pinch: Point3
+    box_px: BoxXYXY = (0.0, 0.0, 0.0, 0.0)
+    cage_px: Pixel = (0.0, 0.0)
+    pinch_px: Pixel = (0.0, 0.0)
+
+
+class GroundTruth(Message, kw_only=True, tag="GroundTruth/1"):
+    """Evaluation only: the policy and perception never read this."""
+
+    seq: int
+    sim_time_s: float
+    knots: int
+    knots_agreed: bool  # every closure of the centre line gave the same count
+    knot_list: list[KnotTruth]
+    endpoints: list[Point3]
+    endpoints_px: list[Pixel] = []
+    endpoints_visible: list[bool] = []
+    outside_workspace: float = 0.0  # share of the cable off the reachable workspace
+    untangled: bool = False
+
+
+# --- policy ---------------------------------------------------------------------------------
+
+
+class Uncertainty(msgspec.Struct, forbid_unknown_fields=True):
+    trace: Optional[TraceStatus] = None
+    network: Optional[NetworkStatus] = None
+    observation: Optional[str] = None  # e.g. "knot seen at waypoint 2"
+
+
+class PolicyDecision(Message, kw_only=True, tag="PolicyDecision/1"):
+    step: int
+    branch: str  # e.g. "no-endpoint:exposure", "certain:cage-pinch"
+    primitive: str  # the command type sent, "" for DONE / none
+    uncertainty: Uncertainty = msgspec.field(default_factory=Uncertainty)
+    detail: str = ""
+    robot_time_s: float = 0.0
+
+
+class RolloutStatus(Message, kw_only=True, tag="RolloutStatus/1"):
+    cell: str
+    tier: int
+    seed: int
+    policy: str
+    state: Literal["starting", "running", "done", "timeout", "error"]
+    step: int = 0
+    robot_time_s: float = 0.0
+    wall_time_s: float = 0.0
+    detail: str = ""
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    ErrorReply,
+    Ping,
+    Pong,
+    FrameRequest,
+    CameraFrame,
+    DetectRequest,
+    DetectResult,
+    TraceRequest,
+    TraceResult,
+    CagePinchRequest,
+    CagePinchResult,
+    CagePinchDilation,
+    PartialCagePinchDilation,
+    ReidemeisterMove,
+    IncrementalReidemeisterStage,
+    Exposure,
+    ResetWorld,
+    PrimitiveResult,
+    SimState,
+    GroundTruth,
+    PolicyDecision,
+    RolloutStatus,
+)
+
+BY_TAG: dict[str, type[Message]] = {m.__struct_config__.tag: m for m in ALL_MESSAGES}
+
+AnyMessage = Union[ALL_MESSAGES]  # type: ignore[valid-type]

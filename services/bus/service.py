@@ -1,0 +1,128 @@
+"""The request/reply server loop every service runs, and the common service command line."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import queue
+import signal
+import sys
+import threading
+import traceback
+from typing import Any, Callable
+
+import msgspec
+
+from schemas import codec, keys
+from schemas.messages import ErrorReply, Message, Ping, Pong
+from services.bus.session import Bus, BusError, default_cell
+
+log = logging.getLogger("sgtm.service")
+
+Handler = Callable[[Any], Message]
+
+
+class Refused(Exception):
+    """Raised by a handler for a request it will not execute; answered with kind='refused'."""
+
+
+class Service:
+    """Serves `<service>/req` of one cell: decode, handle, reply on `<service>/rep`.
+
+    Requests are handled one at a time in the thread that calls `serve`, in arrival order, so a
+    service is deterministic. A payload that does not decode gets an ErrorReply (malformed), a
+    handler that raises gets an ErrorReply (failed); neither stops the service.
+    """
+
+    def __init__(self, bus: Bus, name: str, handler: Handler, request_type: Any = None):
+        self.bus, self.name, self.handler = bus, name, handler
+        self.request_type = request_type or keys.type_of(bus.key(name, "req"))
+        if self.request_type is None:
+            raise ValueError(f"no request type declared for service {name!r} in schemas/keys.py")
+        self._inbox: queue.Queue[bytes] = queue.Queue()
+        self.served = 0
+
+    def handle(self, payload: bytes) -> Message:
+        header = codec.peek(payload)
+        try:
+            request = codec.decode(payload, self.request_type)
+        except codec.SchemaError as e:
+            log.warning("%s: malformed request %r: %s", self.name, header.id, e)
+            return ErrorReply(id=header.id, service=self.name, reason=str(e), kind="malformed")
+        if isinstance(request, Ping):
+            return Pong(id=request.id, service=self.name, text=request.text)
+        try:
+            reply = self.handler(request)
+        except Refused as e:
+            return ErrorReply(id=request.id, service=self.name, reason=str(e), kind="refused")
+        except Exception as e:
+            log.error("%s: handler failed on %s:\n%s", self.name, request.id, traceback.format_exc())
+            return ErrorReply(id=request.id, service=self.name, reason=f"{type(e).__name__}: {e}", kind="failed")
+        if getattr(reply, "id", None) != request.id:
+            reply = msgspec.structs.replace(reply, id=request.id)
+        return reply
+
+    def serve(self, stop: threading.Event) -> None:
+        self.bus.subscribe(self.bus.key(self.name, "req"), lambda _k, p: self._inbox.put(p))
+        self.bus.announce(self.name)  # alive only once the request subscription is up
+        log.info("%s serving in cell %r on %s", self.name, self.bus.cell, ", ".join(self.bus.endpoints))
+        while not stop.is_set():
+            try:
+                payload = self._inbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            reply = self.handle(payload)
+            self.bus.publish(self.name, "rep", reply)
+            self.served += 1
+
+
+def add_bus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--bus", default=None, help="Zenoh endpoint(s), comma-separated (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
+    p.add_argument("--cell", default=None, help="robot cell, the key prefix sgtm/<cell>/ (default: $SGTM_CELL or 'default')")
+
+
+def setup_logging(name: str) -> None:
+    level = os.environ.get("SGTM_LOG", "INFO").upper()
+    logging.basicConfig(level=level, format=f"%(levelname)s {name}: %(message)s", stream=sys.stderr)
+
+
+def stop_on_signals() -> threading.Event:
+    """An event set by SIGINT or SIGTERM, so a service finishes its request and exits cleanly."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: Any) -> None:
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+    return stop
+
+
+def run_service(
+    name: str,
+    make_handler: Callable[[argparse.Namespace, Bus], Handler],
+    argv: list[str] | None = None,
+    description: str = "",
+    add_args: Callable[[argparse.ArgumentParser], None] | None = None,
+    request_type: Any = None,
+) -> int:
+    """The whole life of a service process: parse args, connect, serve until SIGINT/SIGTERM."""
+    p = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
+    add_bus_args(p)
+    if add_args:
+        add_args(p)
+    args = p.parse_args(argv)
+    setup_logging(name)
+    stop = stop_on_signals()
+    try:
+        bus = Bus(args.bus, cell=default_cell(args.cell), name=name)
+    except BusError as e:
+        log.error("%s", e)
+        return 2
+    try:
+        handler = make_handler(args, bus)
+        Service(bus, name, handler, request_type).serve(stop)
+    finally:
+        bus.close()
+    return 0

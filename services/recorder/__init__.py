@@ -1,0 +1,1 @@
+"""The recorder service: subscribes to the bus and writes everything to MCAP."""

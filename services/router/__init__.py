@@ -1,0 +1,1 @@
+"""The Zenoh router every sgtm process connects to (`sgtm bus`)."""

@@ -1,0 +1,393 @@
+"""Knotted centre lines for the initial states: a pure function of (tier, seed).
+
+A knot is an open overhand (trefoil) or figure-8 (4_1) drawn from a closed parametric
+curve (trefoil: (sin t + 2 sin 2t, cos t - 2 cos 2t, -sin 3t); figure-8:
+((2 + a cos 2t) cos 3t, (2 + a cos 2t) sin 3t, sin 4t)), scaled to its size (the knot body's
+larger extent), opened at an outer lobe and given two tails on the same side, so that the
+cable passes by with the knot hanging beside it. The curve is laid flat: z = cable radius,
+except that at each crossing the over-strand is raised so that the two strands' centres are
+at least `SEPARATION` apart; the under/over order comes from the parametric z.
+
+The rest of the cable is a random, smooth, self-avoiding wander (a steered random walk)
+inside the table, at least `CLEARANCE` from every other strand, so the only crossings are
+the knots' own. Knot types, sizes and placements are assigned from the seed so that each
+combination recurs evenly (see `knot_specs`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import geometry as G
+from .model import (CABLE_LENGTH, CABLE_RADIUS, N_VERT, SEG_LEN, TABLE_HALF_X, TABLE_HALF_Y,
+                    TABLE_TOP_Z)
+
+KNOT_TYPES = ("overhand", "figure8")
+KNOT_SIZES = {"loose": (0.12, 0.14), "dense": (0.06, 0.08)}
+PLACEMENTS = ("end", "middle")
+SEPARATION = 3.4 * CABLE_RADIUS     # centre-to-centre at crossings (> 3 radii)
+CLEARANCE = 4.5 * CABLE_RADIUS      # planar clearance between non-crossing strands
+EDGE_MARGIN = 0.05                  # the wander keeps this far inside the table edge
+DENSE_STEP = 0.0025                 # spacing of the dense planar path
+
+
+@dataclass
+class KnotSpec:
+    type: str           # "overhand" | "figure8"
+    size: str           # "loose" | "dense"
+    diameter: float     # metres, larger extent of the knot body
+    placement: str      # "end" | "middle" (of the whole series)
+
+
+@dataclass
+class Layout:
+    points: np.ndarray                  # (N_VERT, 3) centre line, vertex 0 = endpoint 0
+    knots: list[KnotSpec]
+    knot_vertex_ranges: list[tuple[int, int]] = field(default_factory=list)  # [i0, i1] per knot
+    attempts: int = 1
+
+
+def knot_specs(tier: int, seed: int) -> list[KnotSpec]:
+    """Which knots (type, size, placement) seed `seed` of tier `tier` gets.
+
+    Tier 1: the 8 combinations type x size x placement cycle with seed % 8.
+    Tiers 2-3: knot j of seed s gets (type, size) combination (tier * s + j) % 4, so every
+    4 consecutive seeds hold each combination `tier` times; the placement of the series
+    alternates every 4 seeds, so every 8 seeds are balanced over placement too.
+    Diameters are drawn uniformly within the size's range from the (tier, seed) generator.
+    """
+    if tier not in (1, 2, 3):
+        raise ValueError(f"tier must be 1, 2 or 3, not {tier}")
+    rng = np.random.default_rng([17, tier, seed])
+    if tier == 1:
+        c = seed % 8
+        combos = [(c % 2, (c // 2) % 2)]
+        placement = PLACEMENTS[(c // 4) % 2]
+    else:
+        combos = [(((tier * seed + j) % 4) % 2, ((tier * seed + j) % 4) // 2) for j in range(tier)]
+        placement = PLACEMENTS[(seed // 4) % 2]
+    out = []
+    for t, s in combos:
+        size = ("loose", "dense")[s]
+        lo, hi = KNOT_SIZES[size]
+        out.append(KnotSpec(KNOT_TYPES[t], size, float(rng.uniform(lo, hi)), placement))
+    return out
+
+
+# --- knot templates --------------------------------------------------------------------
+
+def _closed_curve(kind: str, n: int = 4000) -> np.ndarray:
+    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    if kind == "overhand":
+        # start the parameter at the outer lobe tip t = pi
+        t = t + np.pi
+        p = np.stack([np.sin(t) + 2 * np.sin(2 * t), np.cos(t) - 2 * np.cos(2 * t), -np.sin(3 * t)], 1)
+    elif kind == "figure8":
+        a = 1.3
+        r = 2 + a * np.cos(2 * t)
+        p = np.stack([r * np.cos(3 * t), r * np.sin(3 * t), np.sin(4 * t)], 1)
+    else:
+        raise ValueError(kind)
+    return p
+
+
+def _arc_path(start: np.ndarray, heading: float, program, step: float) -> np.ndarray:
+    """Integrate a planar path: program is a list of (length, curvature)."""
+    pts, p, h = [], np.array(start, float), heading
+    for length, kappa in program:
+        n = max(1, int(np.ceil(length / step)))
+        ds = length / n
+        for _ in range(n):
+            h += kappa * ds
+            p = p + ds * np.array([np.cos(h), np.sin(h)])
+            pts.append(p.copy())
+    return np.array(pts)
+
+
+def _steer(start, direction, legs, step):
+    """Planar path from `start` heading along `direction`: for each leg (target direction,
+    turn radius, straight length after), turn the shorter way until heading along the target,
+    then go straight."""
+    p = np.array(start, float)
+    h = np.arctan2(direction[1], direction[0])
+    pts = []
+    for target, rho, straight in legs:
+        ht = np.arctan2(target[1], target[0])
+        dh = (ht - h + np.pi) % (2 * np.pi) - np.pi
+        n = max(1, int(np.ceil(abs(dh) * rho / step)))
+        for _ in range(n):
+            h += dh / n
+            p = p + (abs(dh) * rho / n) * np.array([np.cos(h), np.sin(h)])
+            pts.append(p.copy())
+        h = ht
+        for _ in range(int(np.ceil(straight / step))):
+            p = p + step * np.array([np.cos(h), np.sin(h)])
+            pts.append(p.copy())
+    return np.array(pts)
+
+
+def knot_template(kind: str, diameter: float, step: float = DENSE_STEP):
+    """An open knot in its own frame: dense planar points (M, 2) and parametric z (M,),
+    entering at the origin heading +x and leaving heading +x at a point on the x axis;
+    the knot body lies at negative y. Returns (xy, zpar, body_mask)."""
+    p = _closed_curve(kind)
+    xy = p[:, :2]
+    ext = (xy.max(0) - xy.min(0)).max()
+    xy = xy * (diameter / ext)
+    z = p[:, 2]
+    # local frame at the cut (index 0 is the lobe tip): tangent tau, outward normal nrm
+    tau = xy[1] - xy[-1]
+    tau /= np.linalg.norm(tau)
+    nrm = xy[0] / np.linalg.norm(xy[0])
+    if np.dot(np.array([-tau[1], tau[0]]), nrm) < 0:   # make (tau, nrm) right-handed
+        pass
+    closed = np.vstack([xy, xy[:1]])
+    zc = np.concatenate([z, z[:1]])
+    s = G.arclength(closed)
+    delta = 0.03                      # arc removed either side of the lobe tip
+    keep = (s > delta) & (s < s[-1] - delta)
+    body, zb = closed[keep], zc[keep]
+    sb_ = G.arclength(body)
+    tt = np.arange(0.0, sb_[-1], step)
+    body = np.stack([np.interp(tt, sb_, body[:, 0]), np.interp(tt, sb_, body[:, 1])], 1)
+    zb = np.interp(tt, sb_, zb)
+    # tails: from S = body[0] backwards and from E = body[-1] forwards: turn to the outward
+    # normal, run out a little, then turn away from the other tail
+    rho, h, ell = 0.010, 0.015, 0.03
+    S, E = body[0], body[-1]
+    away_S = np.sign(np.dot(S - E, tau)) * tau          # S lies on this side of E
+    back = _steer(S, body[0] - body[1], [(nrm, rho, h), (away_S, rho, ell)], step)
+    fwd = _steer(E, body[-1] - body[-2], [(nrm, rho, h), (-away_S, rho, ell)], step)
+    pts = np.vstack([back[::-1], body, fwd])
+    zpar = np.concatenate([np.zeros(len(back)), zb, np.zeros(len(fwd))])
+    mask = np.concatenate([np.zeros(len(back), bool), np.ones(len(body), bool), np.zeros(len(fwd), bool)])
+    # frame: entry at origin, travel +x, exit on the +x axis
+    d = pts[-1] - pts[0]
+    ang = np.arctan2(d[1], d[0])
+    R = np.array([[np.cos(-ang), -np.sin(-ang)], [np.sin(-ang), np.cos(-ang)]])
+    pts = (pts - pts[0]) @ R.T
+    if pts[mask, 1].mean() > 0:      # body below the axis
+        pts[:, 1] *= -1
+        zpar = -zpar                 # a mirror keeps the knot type (the other handedness)
+        # mirroring the plane flips the handedness; flipping z as well restores it
+    return pts, zpar, mask
+
+
+# --- the wander ----------------------------------------------------------------------------
+
+class _Walker:
+    def __init__(self, rng, half_x, half_y):
+        self.rng = rng
+        self.hx, self.hy = half_x - EDGE_MARGIN, half_y - EDGE_MARGIN
+        self.pts = np.zeros((0, 2))
+        self.kappa = 0.0
+
+    def clearance(self, q: np.ndarray, exclude_recent: int) -> np.ndarray:
+        """Distance of points q (K,2) to obstacles: placed points except the last
+        `exclude_recent`, and the table margin (negative outside)."""
+        edge = np.minimum(self.hx - np.abs(q[:, 0]), self.hy - np.abs(q[:, 1]))
+        others = self.pts[: max(0, len(self.pts) - exclude_recent)]
+        if len(others) == 0:
+            return edge + 1.0
+        d = np.sqrt(((q[:, None, :] - others[None, :, :]) ** 2).sum(-1)).min(1)
+        return np.minimum(d - CLEARANCE, edge)
+
+    def walk(self, start, heading, length, step=DENSE_STEP):
+        """Append a steered random walk; returns the final heading, or None when stuck."""
+        p, h = np.array(start, float), heading
+        n = int(round(length / step))
+        recent = int(0.06 / step)
+        look = np.linspace(0.02, 0.10, 9)
+        offsets = np.linspace(-0.25, 0.25, 11)
+        new = []
+        for k in range(n):
+            self.kappa += -self.kappa * step / 0.15 + 9.0 * np.sqrt(step) * self.rng.normal()
+            self.kappa = float(np.clip(self.kappa, -1 / 0.05, 1 / 0.05))
+            if k % 4 == 0:
+                cand = h + self.kappa * step + offsets * 4 * step / 0.04
+                dirs = np.stack([np.cos(cand), np.sin(cand)], 1)
+                q = p[None, None, :] + look[None, :, None] * dirs[:, None, :]
+                cl = self.clearance(q.reshape(-1, 2), recent + len(new)).reshape(len(cand), len(look))
+                score = cl.min(1)
+                ok = score > 0.005
+                if ok[len(offsets) // 2]:
+                    choice = len(offsets) // 2
+                elif ok.any():
+                    idx = np.flatnonzero(ok)
+                    choice = idx[np.argmin(np.abs(idx - len(offsets) // 2))]
+                else:
+                    choice = int(np.argmax(score))
+                dh = (cand[choice] - h) / 4
+            h = h + dh
+            p = p + step * np.array([np.cos(h), np.sin(h)])
+            if self.clearance(p[None], recent + len(new))[0] < 0:
+                return None
+            new.append(p.copy())
+            if len(new) >= recent:
+                pass
+        self.pts = np.vstack([self.pts, np.array(new)]) if new else self.pts
+        return h
+
+
+def _place_knot(walker: _Walker, pos, heading, tmpl, mirror: bool):
+    xy, zpar, mask = tmpl
+    xy = xy.copy()
+    zp = zpar.copy()
+    if mirror:
+        xy[:, 1] *= -1
+        zp = -zp
+    c, s = np.cos(heading), np.sin(heading)
+    R = np.array([[c, -s], [s, c]])
+    q = xy[1:] @ R.T + pos
+    cl = walker.clearance(q, int(0.06 / DENSE_STEP))
+    # the knot's own strands are checked by the 3D test afterwards; here only against the rest
+    if cl.min() < 0:
+        return None
+    return q, zp[1:], mask[1:]
+
+
+def _lay_flat(xy: np.ndarray, zpar: np.ndarray) -> np.ndarray:
+    """z for each dense point: the cable radius, raised on the over-strand near each crossing
+    (by SEPARATION within D0 of the crossing point, falling off smoothly over FALL)."""
+    base = TABLE_TOP_Z + CABLE_RADIUS
+    z = np.full(len(xy), base)
+    ci, cj, u, v = G.planar_crossings(xy)
+    win = int(0.06 / DENSE_STEP)
+    d0, fall = 0.016, 0.015
+    for i, j, a, b in zip(ci, cj, u, v):
+        zi = zpar[i] + a * (zpar[i + 1] - zpar[i])
+        zj = zpar[j] + b * (zpar[j + 1] - zpar[j])
+        over = i if zi > zj else j
+        c = xy[i] + a * (xy[i + 1] - xy[i])
+        o0, o1 = max(0, over - win), min(len(xy), over + win + 2)
+        dist = np.linalg.norm(xy[o0:o1] - c, axis=1)
+        f = np.where(dist < d0, 1.0,
+                     np.where(dist < d0 + fall, 0.5 * (1 + np.cos(np.pi * (dist - d0) / fall)), 0.0))
+        z[o0:o1] = np.maximum(z[o0:o1], base + SEPARATION * f)
+    return z
+
+
+def relax(points: np.ndarray, target: float = 3.3 * CABLE_RADIUS, iters: int = 300,
+          min_gap: int = 3) -> np.ndarray:
+    """Push apart non-neighbouring segments closer than `target` (position-based: each
+    violating pair's closest points move apart along their difference, so no strand passes
+    through another), keep segment lengths at SEG_LEN and z >= the cable radius."""
+    v = points.copy()
+    n = len(v) - 1
+    I, J = np.triu_indices(n, k=min_gap)
+    zmin = TABLE_TOP_Z + CABLE_RADIUS
+    for _ in range(iters):
+        d, s, t, diff = G.segment_distances(v[I], v[I + 1], v[J], v[J + 1], full=True)
+        bad = d < target
+        if not bad.any():
+            break
+        i, j, s, t, d, diff = I[bad], J[bad], s[bad], t[bad], d[bad], diff[bad]
+        nrm = diff / np.maximum(d, 1e-9)[:, None]
+        corr = 0.5 * (target - d)[:, None] * nrm * 1.05
+        # distribute to the segment end points by their weights (generalised inverse mass)
+        wi0, wi1, wj0, wj1 = 1 - s, s, 1 - t, t
+        ki = 1.0 / np.maximum(wi0 ** 2 + wi1 ** 2, 1e-9)
+        kj = 1.0 / np.maximum(wj0 ** 2 + wj1 ** 2, 1e-9)
+        dv = np.zeros_like(v)
+        cnt = np.zeros(len(v))
+        for idx, w, k, sign in ((i, wi0, ki, 1), (i + 1, wi1, ki, 1), (j, wj0, kj, -1), (j + 1, wj1, kj, -1)):
+            np.add.at(dv, idx, sign * (w * k)[:, None] * corr)
+            np.add.at(cnt, idx, (w > 0).astype(float))
+        v += dv / np.maximum(cnt, 1)[:, None]
+        for _ in range(4):     # segment lengths
+            e = v[1:] - v[:-1]
+            L = np.linalg.norm(e, axis=1)
+            c = (0.5 * (L - SEG_LEN) / np.maximum(L, 1e-12))[:, None] * e
+            v[:-1] += c
+            v[1:] -= c
+        v[:, 2] = np.maximum(v[:, 2], zmin)
+    return v
+
+
+def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
+    """The flat knotted centre line of (tier, seed): N_VERT points, vertex 0 = endpoint 0."""
+    specs = knot_specs(tier, seed)
+    rng = np.random.default_rng([23, tier, seed])
+    tmpls = [knot_template(k.type, k.diameter) for k in specs]
+    klen = [G.arclength(t[0])[-1] for t in tmpls]
+    total = CABLE_LENGTH + 0.05
+    for attempt in range(1, max_attempts + 1):
+        gaps = rng.uniform(0.12, 0.30, size=max(0, len(specs) - 1))
+        series = sum(klen) + gaps.sum()
+        if specs[0].placement == "end":
+            first = rng.uniform(0.25, 0.45)
+        else:
+            first = (CABLE_LENGTH - series) / 2 + rng.uniform(-0.10, 0.10)
+        first = max(0.15, first)
+        if first + series > CABLE_LENGTH - 0.15:
+            first = CABLE_LENGTH - 0.15 - series
+        walker = _Walker(rng, TABLE_HALF_X, TABLE_HALF_Y)
+        start = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.22, 0.22)])
+        h = rng.uniform(-np.pi, np.pi)
+        walker.pts = start[None].copy()
+        zpar = [0.0]
+        body = [False]
+        kid = [-1]
+        ok = True
+        seg_lengths = [first] + list(gaps)
+        for k, (t, L) in enumerate(zip(tmpls, seg_lengths)):
+            n0 = len(walker.pts)
+            h = walker.walk(walker.pts[-1], h, L)
+            if h is None:
+                ok = False
+                break
+            n1 = len(walker.pts)
+            zpar += [0.0] * (n1 - n0)
+            body += [False] * (n1 - n0)
+            kid += [-1] * (n1 - n0)
+            placed = None
+            m0 = bool(rng.integers(2))
+            for mirror in (m0, not m0):
+                placed = _place_knot(walker, walker.pts[-1], h, t, mirror)
+                if placed is not None:
+                    break
+            if placed is None:
+                ok = False
+                break
+            q, zp, m = placed
+            walker.pts = np.vstack([walker.pts, q])
+            zpar += list(zp)
+            body += list(m)
+            kid += [k if mm else -1 for mm in m]
+        if not ok:
+            continue
+        rest = total - G.arclength(walker.pts)[-1]
+        n0 = len(walker.pts)
+        if walker.walk(walker.pts[-1], h, rest) is None:
+            continue
+        n1 = len(walker.pts)
+        zpar += [0.0] * (n1 - n0)
+        kid += [-1] * (n1 - n0)
+        xy = walker.pts
+        zpar = np.array(zpar)
+        kid = np.array(kid)
+        z = _lay_flat(xy, zpar)
+        dense = np.column_stack([xy, z])
+        s = G.arclength(dense)
+        t = np.arange(N_VERT) * SEG_LEN
+        if t[-1] > s[-1]:
+            continue
+        pts = np.stack([np.interp(t, s, dense[:, c]) for c in range(3)], 1)
+        kv = np.round(np.interp(t, s, kid.astype(float) + 0.0)).astype(int)
+        # ranges of vertices belonging to each knot
+        ranges = []
+        for k in range(len(specs)):
+            idx = np.flatnonzero(np.abs(np.interp(t, s, (kid == k).astype(float))) > 0.5)
+            ranges.append((int(idx.min()), int(idx.max())) if len(idx) else (-1, -1))
+        pts = relax(pts)
+        dmin = G.min_nonadjacent_distance(pts, min_gap=3)
+        if dmin < 3.0 * CABLE_RADIUS:
+            continue
+        # alternate which end the series is measured from, evenly over seeds
+        if (seed // 8) % 2 == 1:
+            pts = pts[::-1].copy()
+            ranges = [(N_VERT - 1 - b, N_VERT - 1 - a) for a, b in ranges][::-1]
+            specs = specs[::-1]
+        return Layout(np.ascontiguousarray(pts), specs, ranges, attempt)
+    raise RuntimeError(f"no layout for tier {tier} seed {seed} in {max_attempts} attempts")

@@ -1,0 +1,233 @@
+"""The MJCF of the simulated cell: table, cable with end plugs, two grippers, camera, lights.
+
+World frame (metres): origin at the centre of the table top, z up, table top at z = 0.
+x runs along the table's 1.2 m width (the robot's left arm at negative x), y along its
+0.75 m depth; the robot stands at the near edge (y = -0.375), which is the bottom edge of
+the camera image. The black foam is 1.0 m x 0.75 m (|x| <= 0.5); the cardboard extensions
+are the strips 0.5 < |x| <= 0.6. The floor lies 0.75 m below the table top: a cable end that
+slides off hangs out of reach and out of view.
+
+Cable: a 1D flexcomp of `N_SEG` segments (vertex bodies `cable_0` .. `cable_{N_SEG}`, each
+with three slide joints), parameters from ../shared/SIM-NOTES.md. Its rest shape is the
+straight line in the XML; `World.reset` sets the knotted shape through qpos. Each end vertex
+carries a plug (a heavier, thicker sphere; drawn as a 2 cm capsule by the camera).
+
+Grippers (arm 0 = left, arm 1 = right):
+- `hand_{a}`: mocap body, visual only (the gripper the camera sees); pinch equalities
+  `pinch_{a}_0/1` (connect, body1 = hand, body2 = a cable vertex chosen at grasp time).
+- `cage_{a}`: mocap tube walls (roof and two sides, 4 cm long, 3 mm clearance), and
+  `cagefloor_{a}`: its floor plate, a separate mocap body so that it can be slid in flush with
+  the table top under the cable while the walls come down from above. Parked far below the
+  floor when unused (switching contype at run time does not work in 3.17).
+- `lift_{e}`: invisible mocap bodies with connect equalities to the end vertices, used only
+  by the initial-state procedure (a person raising the endpoints).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+import mujoco
+
+# --- dimensions (metres, kilograms) -------------------------------------------------------
+TABLE_TOP_Z = 0.0
+FOAM_HALF_X = 0.5
+TABLE_HALF_X = 0.6          # foam 1.0 m plus 0.1 m cardboard on either side
+TABLE_HALF_Y = 0.375
+TABLE_THICK = 0.04
+FLOOR_Z = -0.75
+
+CABLE_LENGTH = 2.7
+N_SEG = 140
+N_VERT = N_SEG + 1
+SEG_LEN = CABLE_LENGTH / N_SEG
+CABLE_RADIUS = 0.0035
+CABLE_MASS = 0.16
+YOUNG = 1e7
+
+PLUG_RADIUS = 0.006         # physics: a sphere on each end vertex
+PLUG_MASS = 0.015
+PLUG_LENGTH = 0.02          # drawn as a capsule this long
+
+CAGE_LENGTH = 0.04
+CAGE_CLEARANCE = 0.003
+CAGE_WALL = 0.004           # wall thickness
+CAGE_INNER = CABLE_RADIUS + CAGE_CLEARANCE   # half-size of the free square section
+
+TIMESTEP = 0.002
+
+# --- robot layout ---------------------------------------------------------------------
+# YuMi's shoulders overhang the table: each arm's base point (its shoulder projected on the
+# table top) lies 0.25 m either side of the centre line, 0.12 m in from the near edge.
+# With a 0.56 m reach sphere around each base, 96% of the 1.2 m x 0.75 m surface (and all of
+# the 1.0 m foam but its two far corners) lies within reach of at least one arm.
+ARM_NAMES = ("left", "right")
+ARM_BASES = np.array([[-0.25, -0.255, TABLE_TOP_Z], [0.25, -0.255, TABLE_TOP_Z]])
+ARM_REACH = 0.56
+ARM_Z_MAX = 0.45            # highest gripper position above the table top
+ARM_Z_MIN = TABLE_TOP_Z     # lowest (the fingertips touch the foam)
+HAND_HOME = np.array([[-0.22, -0.40, 0.12], [0.22, -0.40, 0.12]])   # seen at the image bottom
+PARK = np.array([[-1.0, 0.0, -3.0], [1.0, 0.0, -3.0]])             # unused cages
+PARK_FLOOR = np.array([[-1.0, 0.5, -3.0], [1.0, 0.5, -3.0]])
+LIFT_PARK = np.array([[-2.0, 0.0, -4.0], [2.0, 0.0, -4.0]])
+
+# --- camera (defaults; camera.py may override) -------------------------------------------
+CAM_POS = np.array([0.0, -0.30, 1.05])
+CAM_TARGET = np.array([0.0, -0.02, 0.0])
+CAM_FOVY = 58.0
+
+CONTACT_SOLREF = "0.002 1"
+CONTACT_SOLIMP = "0.95 0.99 0.001"
+EDGE_SOLREF = "0.002 1"
+EDGE_SOLIMP = "0.99 0.9999 0.001"
+
+
+def _hand_xml(a: int) -> str:
+    p = HAND_HOME[a]
+    # visual-only gripper: wrist block above, two fingers reaching down to the grasp point
+    return f"""
+    <body name="hand_{a}" mocap="true" pos="{p[0]} {p[1]} {p[2]}">
+      <geom name="hand_{a}_wrist" type="box" size="0.022 0.030 0.035" pos="0 0 0.085" material="gripper" contype="0" conaffinity="0" group="1"/>
+      <geom name="hand_{a}_palm" type="box" size="0.012 0.026 0.012" pos="0 0 0.040" material="gripper_dark" contype="0" conaffinity="0" group="1"/>
+      <geom name="hand_{a}_f0" type="box" size="0.010 0.004 0.016" pos="0 0.010 0.014" material="gripper_dark" contype="0" conaffinity="0" group="1"/>
+      <geom name="hand_{a}_f1" type="box" size="0.010 0.004 0.016" pos="0 -0.010 0.014" material="gripper_dark" contype="0" conaffinity="0" group="1"/>
+    </body>"""
+
+
+def _cage_xml(a: int) -> str:
+    hl, w, t = CAGE_LENGTH / 2, CAGE_INNER, CAGE_WALL / 2
+    p, q = PARK[a], PARK_FLOOR[a]
+    # collide with the cable only (contype 2 against the cable's conaffinity 3)
+    g = 'contype="2" conaffinity="0" condim="3" friction="0.3" group="3" rgba="0.6 0.6 0.6 1"'
+    return f"""
+    <body name="cage_{a}" mocap="true" pos="{p[0]} {p[1]} {p[2]}">
+      <geom name="cage_{a}_roof" type="box" size="{hl} {w + 2 * t} {t}" pos="0 0 {w + t}" {g}/>
+      <geom name="cage_{a}_side0" type="box" size="{hl} {t} {w + 2 * t}" pos="0 {w + t} 0" {g}/>
+      <geom name="cage_{a}_side1" type="box" size="{hl} {t} {w + 2 * t}" pos="0 {-(w + t)} 0" {g}/>
+    </body>
+    <body name="cagefloor_{a}" mocap="true" pos="{q[0]} {q[1]} {q[2]}">
+      <geom name="cagefloor_{a}_plate" type="box" size="{hl} {w + 2 * t} {t}" pos="0 0 {-(w + t)}" {g}/>
+    </body>"""
+
+
+def build_xml() -> str:
+    """The cell's MJCF (without the plugs, which `build_model` adds through MjSpec)."""
+    n = N_VERT
+    hands = "".join(_hand_xml(a) for a in range(2))
+    cages = "".join(_cage_xml(a) for a in range(2))
+    lifts = "".join(
+        f'<body name="lift_{e}" mocap="true" pos="{LIFT_PARK[e][0]} {LIFT_PARK[e][1]} {LIFT_PARK[e][2]}"/>'
+        for e in range(2))
+    eqs = "".join(
+        f'<connect name="pinch_{a}_{k}" body1="hand_{a}" body2="cable_0" anchor="0 0 0" active="false" '
+        f'solref="0.004 1" solimp="0.95 0.99 0.001"/>'
+        for a in range(2) for k in range(2))
+    eqs += "".join(
+        f'<connect name="lift_{e}" body1="lift_{e}" body2="cable_{0 if e == 0 else N_SEG}" anchor="0 0 0" '
+        f'active="false" solref="0.004 1" solimp="0.95 0.99 0.001"/>'
+        for e in range(2))
+    cp, ct = CAM_POS, CAM_TARGET
+    ext = TABLE_HALF_X - FOAM_HALF_X
+    return f"""<mujoco model="sgtm_cell">
+  <compiler autolimits="true"/>
+  <option timestep="{TIMESTEP}" integrator="discrete" solver="Newton" iterations="50"
+          tolerance="1e-7" cone="pyramidal"/>
+  <size memory="64M"/>
+  <visual>
+    <global offwidth="1280" offheight="1024" fovy="{CAM_FOVY}"/>
+    <quality shadowsize="2048" offsamples="4"/>
+    <headlight ambient="0.25 0.25 0.25" diffuse="0.25 0.25 0.25" specular="0 0 0"/>
+    <map znear="0.05" zfar="10"/>
+  </visual>
+  <asset>
+    <material name="foam" rgba="0.16 0.16 0.165 1" specular="0.02" shininess="0.05" reflectance="0"/>
+    <material name="cardboard" rgba="0.30 0.28 0.25 1" specular="0.05" shininess="0.1"/>
+    <material name="floor" rgba="0.10 0.10 0.10 1" specular="0" shininess="0"/>
+    <material name="cable" rgba="0.93 0.93 0.92 1" specular="0.3" shininess="0.3"/>
+    <material name="plug" rgba="0.96 0.96 0.96 1" specular="0.5" shininess="0.5"/>
+    <material name="gripper" rgba="0.55 0.56 0.58 1" specular="0.3" shininess="0.4"/>
+    <material name="gripper_dark" rgba="0.32 0.33 0.35 1" specular="0.3" shininess="0.4"/>
+  </asset>
+  <worldbody>
+    <light name="key" pos="0.3 -0.4 2.0" dir="-0.15 0.2 -1" directional="false" cutoff="60"
+           diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1" castshadow="true"/>
+    <light name="fill" pos="-0.6 0.5 1.8" dir="0.3 -0.25 -1" directional="true"
+           diffuse="0.25 0.25 0.25" specular="0 0 0" castshadow="false"/>
+    <camera name="overhead" mode="targetbody" target="cam_target" pos="{cp[0]} {cp[1]} {cp[2]}" fovy="{CAM_FOVY}"/>
+    <body name="cam_target" pos="{ct[0]} {ct[1]} {ct[2]}"/>
+    <geom name="floor" type="plane" size="4 4 0.1" pos="0 0 {FLOOR_Z}" material="floor" friction="0.8"/>
+    <geom name="table" type="box" size="{FOAM_HALF_X} {TABLE_HALF_Y} {TABLE_THICK / 2}"
+          pos="0 0 {TABLE_TOP_Z - TABLE_THICK / 2}" material="foam" friction="0.8" condim="3"
+          solref="{CONTACT_SOLREF}" solimp="{CONTACT_SOLIMP}"/>
+    <geom name="ext_left" type="box" size="{ext / 2} {TABLE_HALF_Y} {TABLE_THICK / 2}"
+          pos="{-(FOAM_HALF_X + ext / 2)} 0 {TABLE_TOP_Z - TABLE_THICK / 2}" material="cardboard"
+          friction="0.8" condim="3" solref="{CONTACT_SOLREF}" solimp="{CONTACT_SOLIMP}"/>
+    <geom name="ext_right" type="box" size="{ext / 2} {TABLE_HALF_Y} {TABLE_THICK / 2}"
+          pos="{FOAM_HALF_X + ext / 2} 0 {TABLE_TOP_Z - TABLE_THICK / 2}" material="cardboard"
+          friction="0.8" condim="3" solref="{CONTACT_SOLREF}" solimp="{CONTACT_SOLIMP}"/>
+    <geom name="table_leg" type="box" size="0.5 0.3 {(TABLE_TOP_Z - TABLE_THICK - FLOOR_Z) / 2}"
+          pos="0 0.0 {(TABLE_TOP_Z - TABLE_THICK + FLOOR_Z) / 2}" rgba="0.07 0.07 0.07 1" contype="0" conaffinity="0"/>
+    <flexcomp name="cable" type="grid" count="{n} 1 1" spacing="{SEG_LEN} 1 1"
+              pos="0 0 {TABLE_TOP_Z + CABLE_RADIUS}" radius="{CABLE_RADIUS}" dim="1"
+              mass="{CABLE_MASS}" material="cable">
+      <edge equality="true" solref="{EDGE_SOLREF}" solimp="{EDGE_SOLIMP}"/>
+      <elasticity young="{YOUNG}" poisson="0"/>
+      <contact selfcollide="auto" contype="1" conaffinity="3" condim="3" friction="0.5"
+               solref="{CONTACT_SOLREF}" solimp="{CONTACT_SOLIMP}"/>
+    </flexcomp>
+    {hands}
+    {cages}
+    {lifts}
+  </worldbody>
+  <equality>{eqs}</equality>
+</mujoco>"""
+
+
+def build_model() -> mujoco.MjModel:
+    """Compile the cell. Deterministic: the same code gives the same model."""
+    spec = mujoco.MjSpec.from_string(build_xml())
+    for i in (0, N_SEG):
+        b = spec.body(f"cable_{i}")
+        g = b.add_geom()
+        g.name = f"plug_{0 if i == 0 else 1}"
+        g.type = mujoco.mjtGeom.mjGEOM_SPHERE
+        g.size = [PLUG_RADIUS, 0, 0]
+        g.mass = PLUG_MASS
+        g.contype = 1
+        g.conaffinity = 3
+        g.condim = 3
+        g.friction = [0.8, 0.005, 0.0001]
+        g.solref = [0.002, 1]
+        g.solimp = [0.95, 0.99, 0.001, 0.5, 2]
+        g.material = "plug"
+        g.group = 3     # the camera draws the plug as a capsule instead
+        mv = CABLE_MASS / N_VERT + PLUG_MASS
+        b.explicitinertial = True
+        b.mass = mv
+        b.inertia = [0.4 * mv * PLUG_RADIUS ** 2] * 3
+    return spec.compile()
+
+
+class Ids:
+    """Indices into the compiled model that the world needs."""
+
+    def __init__(self, m: mujoco.MjModel):
+        name = lambda t, s: mujoco.mj_name2id(m, t, s)
+        B, E, G = mujoco.mjtObj.mjOBJ_BODY, mujoco.mjtObj.mjOBJ_EQUALITY, mujoco.mjtObj.mjOBJ_GEOM
+        self.vert_body = np.array([name(B, f"cable_{i}") for i in range(N_VERT)])
+        self.flex = 0
+        self.vert_qadr = np.array([m.jnt_qposadr[m.body_jntadr[b]] for b in self.vert_body])
+        self.vert_dadr = np.array([m.jnt_dofadr[m.body_jntadr[b]] for b in self.vert_body])
+        self.vert_body0 = m.body_pos[self.vert_body].copy()      # position at qpos = 0
+        mocap = lambda s: int(m.body_mocapid[name(B, s)])
+        self.hand = [mocap(f"hand_{a}") for a in range(2)]
+        self.cage = [mocap(f"cage_{a}") for a in range(2)]
+        self.cagefloor = [mocap(f"cagefloor_{a}") for a in range(2)]
+        self.lift = [mocap(f"lift_{e}") for e in range(2)]
+        self.hand_body = [name(B, f"hand_{a}") for a in range(2)]
+        self.pinch_eq = [[name(E, f"pinch_{a}_{k}") for k in range(2)] for a in range(2)]
+        self.lift_eq = [name(E, f"lift_{e}") for e in range(2)]
+        self.plug_geom = [name(G, "plug_0"), name(G, "plug_1")]
+        self.cage_geoms = [[g for g in range(m.ngeom) if m.geom_bodyid[g] in
+                            (name(B, f"cage_{a}"), name(B, f"cagefloor_{a}"))] for a in range(2)]
+        # bending stiffness entries of flex_bending (4 per interior vertex: 3 indices + k?)
+        self.bending0 = m.flex_bending.copy()

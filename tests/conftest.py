@@ -1,0 +1,74 @@
+"""Shared fixtures: free loopback ports, a real router process, helpers to run processes."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+PY = sys.executable
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def spawn(args: list[str], endpoint: str | None = None, env: dict | None = None, **kw) -> subprocess.Popen:
+    """A real process (never a fork of this one's Zenoh session), run from the repo root."""
+    e = os.environ | {"PYTHONUNBUFFERED": "1"} | (env or {})
+    if endpoint:
+        e["SGTM_BUS"] = endpoint
+    return subprocess.Popen(args, cwd=REPO, env=e, stdout=kw.pop("stdout", subprocess.PIPE),
+                            stderr=kw.pop("stderr", subprocess.STDOUT), start_new_session=True, **kw)
+
+
+def stop(p: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 15.0) -> str:
+    """Signal a process, wait, return its output."""
+    if p.poll() is None:
+        p.send_signal(sig)
+    try:
+        out, _ = p.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        out, _ = p.communicate()
+    return out.decode(errors="replace") if isinstance(out, bytes) else (out or "")
+
+
+def wait_router(endpoint: str, timeout: float = 15.0) -> None:
+    from services.bus import Bus
+
+    Bus(endpoint, name="probe", connect_timeout=timeout).close()
+
+
+@pytest.fixture
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def router(endpoint):
+    p = spawn([PY, "-m", "orchestrator.cli", "bus", "--bus", endpoint])
+    try:
+        wait_router(endpoint)
+        yield endpoint
+    finally:
+        stop(p)
+
+
+def wait_until(pred, timeout: float = 10.0, every: float = 0.05, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(every)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")

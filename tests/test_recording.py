@@ -1,0 +1,234 @@
+"""Launcher + router + recorder as real processes; the MCAP read back, checked, replayed."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import threading
+import time
+
+import pytest
+
+from replay.reader import Recording
+from services.bus import Bus
+from tests.conftest import PY, REPO, spawn, stop, wait_until
+
+RERUN = shutil.which("rerun") or os.path.join(os.path.dirname(PY), "rerun")
+
+
+class Up:
+    """`sgtm up` in its own process, its output collected line by line."""
+
+    def __init__(self, endpoint: str, record: str, cell: str = "rec", compose: str | None = None):
+        args = [PY, "-m", "orchestrator.cli", "up", "--bus", endpoint, "--cell", cell, "--record", record]
+        if compose:
+            args += ["--compose", compose]
+        self.p = spawn(args)
+        self.lines: list[str] = []
+        self.t = threading.Thread(target=self._read, daemon=True)
+        self.t.start()
+
+    def _read(self) -> None:
+        for raw in iter(self.p.stdout.readline, b""):
+            self.lines.append(raw.decode(errors="replace").rstrip("\n"))
+
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+    def wait_ready(self, timeout: float = 60.0) -> None:
+        wait_until(lambda: "services alive" in self.text() or self.p.poll() is not None, timeout, what="sgtm up ready")
+        assert "services alive" in self.text(), self.text()
+
+    def pids(self) -> dict[str, int]:
+        return {m.group(1): int(m.group(2)) for m in re.finditer(r"^(\S+)\s+\| started \(pid (\d+)\)", self.text(), re.M)}
+
+    def stop(self, sig: int = signal.SIGTERM) -> int:
+        self.p.send_signal(sig)
+        rc = self.p.wait(30)
+        self.t.join(5)
+        return rc
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie is not a live process
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().split(")")[-1].split()[0] != "Z"
+
+
+def read_log(path) -> list[dict]:
+    with open(path) as f:
+        return [json.loads(line) for line in f]
+
+
+def sha(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    """One `sgtm up` session recording a publisher's mix of messages and frames."""
+    from tests.conftest import free_port
+
+    tmp = tmp_path_factory.mktemp("rec")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    mcap = str(tmp / "run.mcap")
+    up = Up(endpoint, mcap)
+    try:
+        up.wait_ready()
+        log = str(tmp / "sent.jsonl")
+        pub = spawn([PY, "-m", "tests.publisher", log, "--frames", "20", "--small", "40"], endpoint=endpoint)
+        out = pub.communicate(timeout=60)[0].decode()
+        assert pub.returncode == 0, out
+        time.sleep(0.5)
+        pids = up.pids()
+        rc = up.stop()
+    finally:
+        if up.p.poll() is None:
+            up.p.kill()
+    return {"mcap": mcap, "sent": read_log(log), "rc": rc, "pids": pids, "output": up.text(), "tmp": tmp}
+
+
+def test_up_starts_router_and_recorder_and_stops_cleanly(recorded):
+    assert recorded["rc"] == 0, recorded["output"]
+    assert set(recorded["pids"]) == {"bus", "recorder"}
+    for line in ["bus      | alive", "recorder | alive", "recorder | stopped (exit code 0)"]:
+        assert line in recorded["output"]
+    # launcher output is prefixed with each entry's name
+    assert re.search(r"^recorder \| INFO recorder: recording sgtm/\*\* to ", recorded["output"], re.M)
+
+
+def test_sigterm_leaves_no_child_behind(recorded):
+    for name, pid in recorded["pids"].items():
+        assert not alive(pid), f"{name} (pid {pid}) still running"
+
+
+def test_mcap_holds_every_message_in_order_byte_for_byte(recorded):
+    rec = Recording(recorded["mcap"], validate_crcs=True)
+    got = [(r.key, sha(r.data), r.publish_time_ns) for r in rec if "/rec/" in r.key]
+    sent = [(m["key"], m["sha"], m["stamp_ns"]) for m in recorded["sent"]]
+    assert len(sent) == 60
+    assert rec.complete
+    assert got == sent  # same keys, same bytes, same order; publish time = sender's stamp
+
+
+def test_mcap_channels_schemas_and_metadata(recorded):
+    from mcap.reader import make_reader
+
+    with open(recorded["mcap"], "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        chans = {c.topic: c for c in summary.channels.values()}
+        assert chans["sgtm/rec/sensing/frame"].message_encoding == "msgpack"
+        schema = summary.schemas[chans["sgtm/rec/sensing/frame"].schema_id]
+        assert schema.encoding == "jsonschema" and schema.name == "sgtm.CameraFrame"
+        assert json.loads(schema.data)["$defs"]["CameraFrame"]["properties"]["seq"]["type"] == "integer"
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert summary.chunk_indexes and all(c.compression == "zstd" for c in summary.chunk_indexes)
+    assert meta["sgtm.run"]["cell"] == "rec"
+    assert meta["sgtm.run"]["project_version"]
+
+
+def test_rerun_mcap_check_passes(recorded):
+    p = subprocess.run([RERUN, "mcap", "check", recorded["mcap"]], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stdout + p.stderr
+
+
+def test_replay_info_and_cat(recorded):
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "replay", "info", recorded["mcap"], "--json"],
+                       capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout)
+    counts = {k["key"]: k["count"] for k in d["keys"]}
+    assert counts["sgtm/rec/sensing/frame"] == 20 and counts["sgtm/rec/orchestrator/decision"] == 40
+    assert d["duration_s"] > 0 and d["complete"]
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "replay", "cat", recorded["mcap"], "--key", "sgtm/*/sensing/**"],
+                       capture_output=True, text=True, timeout=60, cwd=REPO)
+    lines = [json.loads(x) for x in p.stdout.splitlines()]
+    assert len(lines) == 20
+    assert [x["message"]["seq"] for x in lines] == list(range(20))
+    assert lines[0]["message"]["rgb"]["shape"] == [480, 640, 3]
+
+
+def test_replay_play_reaches_a_subscriber_in_order(recorded, router):
+    got: list[tuple[str, str, float]] = []
+    with Bus(router, cell="rec", name="listener") as bus:
+        bus.subscribe("sgtm/rec/**", lambda k, p: got.append((k, sha(p), time.monotonic())))
+        time.sleep(0.3)
+        t0 = time.monotonic()
+        p = subprocess.run([PY, "-m", "orchestrator.cli", "replay", "play", recorded["mcap"], "--bus", router,
+                            "--key", "sgtm/rec/**", "--rate", "2"], capture_output=True, text=True, timeout=120, cwd=REPO)
+        assert p.returncode == 0, p.stderr
+        wait_until(lambda: len(got) >= 60, 10, what="replayed messages")
+    sent = [(m["key"], m["sha"]) for m in recorded["sent"]]
+    assert [(k, h) for k, h, _ in got] == sent
+    # relative timing kept at rate 2: the replay spans about half the recorded span
+    span = (recorded["sent"][-1]["stamp_ns"] - recorded["sent"][0]["stamp_ns"]) / 1e9
+    assert got[-1][2] - got[0][2] >= 0.4 * span
+    assert got[0][2] >= t0
+
+
+def test_sigkilled_recorder_loses_at_most_the_last_second(router, tmp_path):
+    mcap = str(tmp_path / "cut.mcap")
+    rec = spawn([PY, "-m", "orchestrator.cli", "record", "--out", mcap, "--cell", "cut"], endpoint=router)
+    with Bus(router, cell="cut", name="w") as bus:
+        bus.wait_for(["recorder"], timeout=20)
+    log = str(tmp_path / "sent.jsonl")
+    pub = spawn([PY, "-m", "tests.publisher", log, "--seconds", "4", "--fps", "30", "--cell", "cut"], endpoint=router)
+    time.sleep(3.0)
+    killed_at = time.time_ns()
+    rec.send_signal(signal.SIGKILL)
+    rec.wait(10)
+    pub.communicate(timeout=30)
+    sent = read_log(log)
+    r = Recording(mcap)
+    assert not r.complete
+    got = [(x.key, sha(x.data)) for x in r]
+    # every message sent more than a second (plus the flush timer's tick) before the kill is there
+    must = [(m["key"], m["sha"]) for m in sent if m["stamp_ns"] < killed_at - 1.3e9]
+    assert len(must) > 30
+    assert got[: len(must)] == must
+    # the CLI reads the cut file and says it was cut
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "replay", "info", mcap, "--json"], capture_output=True,
+                       text=True, timeout=60, cwd=REPO)
+    assert p.returncode == 0 and "not finished" in p.stderr
+    assert json.loads(p.stdout)["messages"] == len(got)
+    assert stop(rec) is not None
+
+
+def test_launcher_restarts_a_dead_service_per_policy(endpoint, tmp_path):
+    compose = tmp_path / "compose.yaml"
+    compose.write_text(
+        "services:\n"
+        "  bus:\n    command: [sgtm, bus]\n    labels: {sgtm.role: router}\n"
+        "  echo:\n    command: [python, -m, tests.echo_service]\n    depends_on: [bus]\n    restart: on-failure\n"
+        f"    environment: {{PYTHONPATH: '{REPO}'}}\n"
+        "  recorder:\n    command: [sgtm, record, --out, '${SGTM_RECORD}']\n    depends_on: [bus]\n"
+    )
+    up = Up(endpoint, str(tmp_path / "r.mcap"), cell="default", compose=str(compose))
+    try:
+        up.wait_ready()
+        first = up.pids()["echo"]
+        os.kill(first, signal.SIGKILL)
+        wait_until(lambda: "echo     | exited with code -9; restarting" in up.text(), 10, what="restart notice")
+        wait_until(lambda: up.pids()["echo"] != first, 10, what="echo restarted")
+        with Bus(endpoint, name="t") as bus:
+            bus.wait_for(["echo"], timeout=20)
+        # the recorder has restart: no: it is not restarted
+        os.kill(up.pids()["recorder"], signal.SIGKILL)
+        wait_until(lambda: "not restarting" in up.text(), 10, what="no-restart notice")
+        pids = up.pids()
+        assert up.stop() == 0
+        for pid in pids.values():
+            assert not alive(pid)
+    finally:
+        if up.p.poll() is None:
+            up.p.kill()
