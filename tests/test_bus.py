@@ -133,7 +133,7 @@ def test_no_router_is_a_clear_error(endpoint):
 
 
 def test_service_without_router_exits_with_clear_error(endpoint):
-    p = subprocess.run([PY, "-m", "tests.echo_service"], env={"SGTM_BUS": endpoint},
+    p = subprocess.run([PY, "-m", "tests.echo_service"], env={"SGTM_BUS": endpoint, "SGTM_CONNECT_TIMEOUT": "1"},
                        capture_output=True, text=True, timeout=60, cwd=REPO)
     assert p.returncode == 2
     assert "could not reach a Zenoh router" in p.stderr

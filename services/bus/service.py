@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import queue
 import signal
 import sys
 import threading
@@ -13,6 +12,7 @@ import traceback
 from typing import Any, Callable
 
 import msgspec
+import zenoh
 
 from schemas import codec, keys
 from schemas.messages import ErrorReply, Message, Ping, Pong
@@ -40,7 +40,6 @@ class Service:
         self.request_type = request_type or keys.type_of(bus.key(name, "req"))
         if self.request_type is None:
             raise ValueError(f"no request type declared for service {name!r} in schemas/keys.py")
-        self._inbox: queue.Queue[bytes] = queue.Queue()
         self.served = 0
 
     def handle(self, payload: bytes) -> Message:
@@ -59,20 +58,25 @@ class Service:
         except Exception as e:
             log.error("%s: handler failed on %s:\n%s", self.name, request.id, traceback.format_exc())
             return ErrorReply(id=request.id, service=self.name, reason=f"{type(e).__name__}: {e}", kind="failed")
-        if getattr(reply, "id", None) != request.id:
-            reply = msgspec.structs.replace(reply, id=request.id)
-        return reply
+        return msgspec.structs.replace(reply, id=request.id)
 
     def serve(self, stop: threading.Event) -> None:
-        self.bus.subscribe(self.bus.key(self.name, "req"), lambda _k, p: self._inbox.put(p))
+        """Serve until `stop` is set. Requests wait in a Zenoh FIFO channel (handed over in
+        Rust, cheaper than a Python queue) and are handled by one worker thread."""
+        sub = self.bus.session.declare_subscriber(self.bus.key(self.name, "req"), zenoh.handlers.FifoChannel(1024))
+        worker = threading.Thread(target=self._work, args=(sub,), name=f"{self.name}-worker", daemon=True)
+        worker.start()
         self.bus.announce(self.name)  # alive only once the request subscription is up
         log.info("%s serving in cell %r on %s", self.name, self.bus.cell, ", ".join(self.bus.endpoints))
-        while not stop.is_set():
-            try:
-                payload = self._inbox.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            reply = self.handle(payload)
+        while not stop.wait(0.2):
+            if not worker.is_alive():
+                raise RuntimeError(f"{self.name}: request worker died")
+        sub.undeclare()  # ends the worker's iteration
+        worker.join(timeout=30)
+
+    def _work(self, sub) -> None:
+        for sample in sub:
+            reply = self.handle(sample.payload.to_bytes())
             self.bus.publish(self.name, "rep", reply)
             self.served += 1
 

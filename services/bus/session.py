@@ -103,9 +103,10 @@ class _Caller:
     def __init__(self, bus: "Bus", service: str):
         self.pending: dict[str, _Pending] = {}
         self.lock = threading.Lock()
-        self.sub = bus.subscribe(bus.key(service, "rep"), self._on_reply)
+        self.sub = bus.subscribe_samples(bus.key(service, "rep"), self._on_reply)
 
-    def _on_reply(self, _key: str, payload: bytes) -> None:
+    def _on_reply(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload.to_bytes()
         rid = codec.peek(payload).id
         with self.lock:
             slot = self.pending.get(rid)
@@ -123,12 +124,14 @@ class Bus:
         cell: str | None = None,
         name: str = "client",
         mode: str = "client",
-        connect_timeout: float = 10.0,
+        connect_timeout: float | None = None,
     ):
         self.endpoints = endpoints if isinstance(endpoints, list) else bus_endpoints(endpoints)
         self.cell = default_cell(cell)
         keys.key(self.cell, "x", "x")  # validate the cell name early
         self.name = name
+        if connect_timeout is None:  # how long a client waits for the router to come up
+            connect_timeout = float(os.environ.get("SGTM_CONNECT_TIMEOUT", "10"))
         self.session = open_session(mode, self.endpoints, connect_timeout)
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._callers: dict[str, _Caller] = {}
@@ -216,13 +219,13 @@ class Bus:
             caller = self._callers.get(service)
             if caller is None:
                 caller = self._callers[service] = _Caller(self, service)
-        if not getattr(request, "id", ""):
-            request = msgspec.structs.replace(request, id=self.next_id())
+        rid = getattr(request, "id", "") or self.next_id()
+        request = msgspec.structs.replace(request, id=rid, stamp_ns=request.stamp_ns or codec.now_ns())
         slot = _Pending()
         with caller.lock:
-            caller.pending[request.id] = slot
+            caller.pending[rid] = slot
         try:
-            self.publish(service, "req", request)
+            self.put(self.key(service, "req"), codec.encode(request))
             if not slot.event.wait(timeout):
                 raise BusTimeout(
                     f"no reply from {service} to {type(request).__name__} {request.id} within "

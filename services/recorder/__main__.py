@@ -52,6 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", default="", help="run seed, stored in the file's metadata")
     p.add_argument("--config", default="", help="run configuration (e.g. a JSON string or file name), stored in the metadata")
     p.add_argument("--overwrite", action="store_true", help="replace --out if it exists (default: write beside it)")
+    p.add_argument("--drain-idle", type=float, default=0.5, help="on stop, keep recording until the bus has been quiet this long (s)")
+    p.add_argument("--drain-max", type=float, default=10.0, help="... but no longer than this (s)")
     p.add_argument("--meta", nargs="*", default=[], metavar="KEY=VALUE", help="more metadata")
     args = p.parse_args(argv)
     setup_logging("recorder")
@@ -69,8 +71,11 @@ def main(argv: list[str] | None = None) -> int:
         log.warning("%s exists; recording to %s instead", args.out, out)
     sink = McapSink(out, metadata=meta)
 
+    last_sample = [time.monotonic()]
+
     def on_sample(sample: zenoh.Sample) -> None:
         log_time = time.time_ns()
+        last_sample[0] = time.monotonic()
         payload = sample.payload.to_bytes()
         stamp = codec.peek(payload).stamp_ns
         if not stamp and sample.timestamp is not None:
@@ -84,6 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         while not stop.wait(0.25):
             sink.maybe_flush()
+        # drain: what is still in flight (a backlog in the router) is written before we go
+        deadline = time.monotonic() + args.drain_max
+        while time.monotonic() - last_sample[0] < args.drain_idle and time.monotonic() < deadline:
+            time.sleep(0.05)
     finally:
         bus.close()  # no more samples after this
         sink.close()
