@@ -27,6 +27,9 @@ def build_parser() -> argparse.ArgumentParser:
     pu.add_argument("--wait", type=float, default=60.0, help="seconds to wait for each service's liveliness")
 
     replay_commands.add_parser(sub)
+    from services.world import cli as world_cli
+
+    world_cli.add_parser(sub)
     return p
 
 
@@ -50,6 +53,10 @@ def main(argv: list[str] | None = None) -> int:
         from replay import commands as replay_commands
 
         return replay_commands.run(args)
+    if args.cmd == "world":
+        from services.world import cli as world_cli
+
+        return world_cli.run(args)
     raise AssertionError(args.cmd)
 
 

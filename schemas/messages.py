@@ -65,6 +65,7 @@ class Intrinsics(msgspec.Struct, forbid_unknown_fields=True):
 
 class FrameRequest(Message, kw_only=True, tag="FrameRequest/1"):
     id: str
+    min_state_seq: int = 0  # simulated source: render a world state at least this new
 
 
 class CameraFrame(Message, kw_only=True, tag="CameraFrame/1"):
@@ -237,6 +238,7 @@ class PrimitiveResult(Message, kw_only=True, tag="PrimitiveResult/1"):
     reason: str = ""  # why it was refused or failed
     robot_time_s: float = 0.0  # duration of the motion at the robot's speeds
     grasped: list[bool] = []  # per grasp attempted, whether it closed on cable
+    state_seq: int = 0  # the SimState published after this motion (simulated backend)
 
 
 # --- world state and ground truth (simulation) ----------------------------------------------
@@ -250,9 +252,7 @@ class SimState(Message, kw_only=True, tag="SimState/1"):
     tier: int
     seed: int
     cable: Array  # N x 3 float64 vertex positions, world frame
-    qpos: Array  # full MuJoCo qpos, float64
-    mocap_pos: Array  # G x 3 float64
-    mocap_quat: Array  # G x 4 float64
+    state: dict[str, Array]  # everything World.set_state needs to restore the world exactly
     render_seed: int = 0  # lighting / noise variation of the scene
 
 

@@ -43,7 +43,7 @@ EXAMPLES = [
     s.ResetWorld(id="a:10", tier=2, seed=1_000_001),
     s.PrimitiveResult(id="a:10", primitive="ResetWorld/1", status="ok", robot_time_s=0.0),
     s.SimState(seq=1, sim_time_s=2.5, tier=1, seed=3, cable=s.Array.of(np.zeros((141, 3))),
-               qpos=s.Array.of(np.zeros(10)), mocap_pos=s.Array.of(np.zeros((2, 3))), mocap_quat=s.Array.of(np.zeros((2, 4)))),
+               state={"qpos": s.Array.of(np.zeros(10)), "mocap_pos": s.Array.of(np.zeros((2, 3)))}),
     s.GroundTruth(seq=1, sim_time_s=2.5, knots=1, knots_agreed=True,
                   knot_list=[s.KnotTruth(kind="overhand", arc=(10, 40), cage=(0, 0, 0), pinch=(0, 0, 0))],
                   endpoints=[(0, 0, 0), (1, 0, 0)]),

@@ -52,9 +52,10 @@ def knot_specs(tier: int, seed: int) -> list[KnotSpec]:
     """Which knots (type, size, placement) seed `seed` of tier `tier` gets.
 
     Tier 1: the 8 combinations type x size x placement cycle with seed % 8.
-    Tiers 2-3: knot j of seed s gets (type, size) combination (tier * s + j) % 4, so every
-    4 consecutive seeds hold each combination `tier` times; the placement of the series
-    alternates every 4 seeds, so every 8 seeds are balanced over placement too.
+    Tiers 2-3: knot j of seed s gets (type, size) combination (s + j * off) % 4 with off
+    changing every 16 seeds (1, 2, 3 for tier 2; 1, 3 for tier 3), so every 4 consecutive
+    seeds hold each combination `tier` times; the placement of the series alternates every
+    4 seeds. Which end the series is measured from alternates every 8 seeds (`layout`).
     Diameters are drawn uniformly within the size's range from the (tier, seed) generator.
     """
     if tier not in (1, 2, 3):
@@ -65,7 +66,13 @@ def knot_specs(tier: int, seed: int) -> list[KnotSpec]:
         combos = [(c % 2, (c // 2) % 2)]
         placement = PLACEMENTS[(c // 4) % 2]
     else:
-        combos = [(((tier * seed + j) % 4) % 2, ((tier * seed + j) % 4) // 2) for j in range(tier)]
+        # knot j gets combination c0 + j * off (mod 4): c0 cycles with the seed, so every
+        # knot position sees each combination equally often; the offset changes every 16
+        # seeds, so which combinations share a cable varies too
+        c0 = seed % 4
+        off = (1, 2, 3)[(seed // 16) % 3] if tier == 2 else (1, 3)[(seed // 16) % 2]
+        cs = [(c0 + j * off) % 4 for j in range(tier)]
+        combos = [(c % 2, c // 2) for c in cs]
         placement = PLACEMENTS[(seed // 4) % 2]
     out = []
     for t, s in combos:
@@ -182,14 +189,16 @@ class _Walker:
         self.hx, self.hy = half_x - EDGE_MARGIN, half_y - EDGE_MARGIN
         self.pts = np.zeros((0, 2))
         self.kappa = 0.0
+        self._new = None
 
     def clearance(self, q: np.ndarray, exclude_recent: int) -> np.ndarray:
         """Distance of points q (K,2) to obstacles: placed points except the last
         `exclude_recent`, and the table margin (negative outside)."""
         edge = np.minimum(self.hx - np.abs(q[:, 0]), self.hy - np.abs(q[:, 1]))
-        others = self.pts[: max(0, len(self.pts) - exclude_recent)]
+        pts = self.pts if self._new is None or not len(self._new) else np.vstack([self.pts, self._new])
+        others = pts[: max(0, len(pts) - exclude_recent)]
         if len(others) == 0:
-            return edge + 1.0
+            return edge
         d = np.sqrt(((q[:, None, :] - others[None, :, :]) ** 2).sum(-1)).min(1)
         return np.minimum(d - CLEARANCE, edge)
 
@@ -198,35 +207,42 @@ class _Walker:
         p, h = np.array(start, float), heading
         n = int(round(length / step))
         recent = int(0.06 / step)
-        look = np.linspace(0.02, 0.10, 9)
-        offsets = np.linspace(-0.25, 0.25, 11)
-        new = []
+        look = np.linspace(0.02, 0.14, 13)
+        offsets = np.linspace(-0.5, 0.5, 21)
+        mid = len(offsets) // 2
+        buf = np.zeros((n, 2))
+        c = 0
+        dh = 0.0
         for k in range(n):
             self.kappa += -self.kappa * step / 0.15 + 9.0 * np.sqrt(step) * self.rng.normal()
             self.kappa = float(np.clip(self.kappa, -1 / 0.05, 1 / 0.05))
             if k % 4 == 0:
-                cand = h + self.kappa * step + offsets * 4 * step / 0.04
+                want = self.kappa * 4 * step
+                cand = h + want + offsets
                 dirs = np.stack([np.cos(cand), np.sin(cand)], 1)
                 q = p[None, None, :] + look[None, :, None] * dirs[:, None, :]
-                cl = self.clearance(q.reshape(-1, 2), recent + len(new)).reshape(len(cand), len(look))
+                self._new = buf[:c]
+                cl = self.clearance(q.reshape(-1, 2), recent).reshape(len(cand), len(look))
                 score = cl.min(1)
-                ok = score > 0.005
-                if ok[len(offsets) // 2]:
-                    choice = len(offsets) // 2
-                elif ok.any():
-                    idx = np.flatnonzero(ok)
-                    choice = idx[np.argmin(np.abs(idx - len(offsets) // 2))]
-                else:
-                    choice = int(np.argmax(score))
-                dh = (cand[choice] - h) / 4
+                choice = int(np.argmax(score))
+                for thr in (0.03, 0.01):
+                    ok = score > thr
+                    if ok.any():
+                        idx = np.flatnonzero(ok)
+                        choice = int(idx[np.argmin(np.abs(idx - mid))])
+                        break
+                # turn at most 0.25 rad per centimetre (radius >= 4 cm)
+                dh = float(np.clip(cand[choice] - h, -0.25, 0.25)) / 4
             h = h + dh
             p = p + step * np.array([np.cos(h), np.sin(h)])
-            if self.clearance(p[None], recent + len(new))[0] < 0:
+            self._new = buf[:c]
+            if self.clearance(p[None], recent)[0] < 0:
+                self._new = None
                 return None
-            new.append(p.copy())
-            if len(new) >= recent:
-                pass
-        self.pts = np.vstack([self.pts, np.array(new)]) if new else self.pts
+            buf[c] = p
+            c += 1
+        self._new = None
+        self.pts = np.vstack([self.pts, buf[:c]])
         return h
 
 
@@ -247,12 +263,22 @@ def _place_knot(walker: _Walker, pos, heading, tmpl, mirror: bool):
     return q, zp[1:], mask[1:]
 
 
-def _lay_flat(xy: np.ndarray, zpar: np.ndarray) -> np.ndarray:
+def _lay_flat(xy: np.ndarray, zpar: np.ndarray, kid: np.ndarray | None = None) -> np.ndarray:
     """z for each dense point: the cable radius, raised on the over-strand near each crossing
     (by SEPARATION within D0 of the crossing point, falling off smoothly over FALL)."""
     base = TABLE_TOP_Z + CABLE_RADIUS
     z = np.full(len(xy), base)
-    ci, cj, u, v = G.planar_crossings(xy)
+    if kid is None:
+        ci, cj, u, v = G.planar_crossings(xy)
+    else:   # only the knots cross themselves: look for crossings within each knot's points
+        parts = []
+        for k in np.unique(kid[kid >= 0]):
+            idx = np.flatnonzero(kid == k)
+            a0, a1 = idx.min(), idx.max() + 1
+            r = G.planar_crossings(xy[a0:a1])
+            parts.append((r[0] + a0, r[1] + a0, r[2], r[3]))
+        ci, cj, u, v = (np.concatenate([p[c] for p in parts]) for c in range(4)) if parts else \
+            (np.zeros(0, int),) * 2 + (np.zeros(0),) * 2
     win = int(0.06 / DENSE_STEP)
     d0, fall = 0.016, 0.015
     for i, j, a, b in zip(ci, cj, u, v):
@@ -280,7 +306,7 @@ def relax(points: np.ndarray, target: float = 3.3 * CABLE_RADIUS, iters: int = 3
     for _ in range(iters):
         d, s, t, diff = G.segment_distances(v[I], v[I + 1], v[J], v[J + 1], full=True)
         bad = d < target
-        if not bad.any():
+        if not bad.any() or d.min() > 0.97 * target:
             break
         i, j, s, t, d, diff = I[bad], J[bad], s[bad], t[bad], d[bad], diff[bad]
         nrm = diff / np.maximum(d, 1e-9)[:, None]
@@ -305,6 +331,9 @@ def relax(points: np.ndarray, target: float = 3.3 * CABLE_RADIUS, iters: int = 3
     return v
 
 
+_debug: list = []
+
+
 def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
     """The flat knotted centre line of (tier, seed): N_VERT points, vertex 0 = endpoint 0."""
     specs = knot_specs(tier, seed)
@@ -313,15 +342,17 @@ def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
     klen = [G.arclength(t[0])[-1] for t in tmpls]
     total = CABLE_LENGTH + 0.05
     for attempt in range(1, max_attempts + 1):
-        gaps = rng.uniform(0.12, 0.30, size=max(0, len(specs) - 1))
+        gaps = rng.uniform(0.10, 0.30, size=max(0, len(specs) - 1))
+        room = CABLE_LENGTH - 0.30 - sum(klen)       # at least 15 cm of tail at each end
+        if gaps.sum() > max(room - 0.1, 0.0):
+            gaps *= max(room - 0.1, 0.0) / max(gaps.sum(), 1e-9)
+            gaps = np.maximum(gaps, 0.04)
         series = sum(klen) + gaps.sum()
         if specs[0].placement == "end":
             first = rng.uniform(0.25, 0.45)
         else:
             first = (CABLE_LENGTH - series) / 2 + rng.uniform(-0.10, 0.10)
-        first = max(0.15, first)
-        if first + series > CABLE_LENGTH - 0.15:
-            first = CABLE_LENGTH - 0.15 - series
+        first = float(np.clip(first, 0.15, max(0.15, CABLE_LENGTH - 0.15 - series)))
         walker = _Walker(rng, TABLE_HALF_X, TABLE_HALF_Y)
         start = np.array([rng.uniform(-0.4, 0.4), rng.uniform(-0.22, 0.22)])
         h = rng.uniform(-np.pi, np.pi)
@@ -343,10 +374,22 @@ def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
             kid += [-1] * (n1 - n0)
             placed = None
             m0 = bool(rng.integers(2))
-            for mirror in (m0, not m0):
-                placed = _place_knot(walker, walker.pts[-1], h, t, mirror)
-                if placed is not None:
+            for extra in range(8):
+                for mirror in (m0, not m0):
+                    placed = _place_knot(walker, walker.pts[-1], h, t, mirror)
+                    if placed is not None:
+                        break
+                if placed is not None or extra == 7:
                     break
+                # no room here: walk on a little and try again
+                n0 = len(walker.pts)
+                h = walker.walk(walker.pts[-1], h, 0.03)
+                if h is None:
+                    break
+                n1 = len(walker.pts)
+                zpar += [0.0] * (n1 - n0)
+                body += [False] * (n1 - n0)
+                kid += [-1] * (n1 - n0)
             if placed is None:
                 ok = False
                 break
@@ -367,11 +410,12 @@ def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
         xy = walker.pts
         zpar = np.array(zpar)
         kid = np.array(kid)
-        z = _lay_flat(xy, zpar)
+        z = _lay_flat(xy, zpar, kid)
         dense = np.column_stack([xy, z])
         s = G.arclength(dense)
         t = np.arange(N_VERT) * SEG_LEN
         if t[-1] > s[-1]:
+            _debug.append(("short", s[-1]))
             continue
         pts = np.stack([np.interp(t, s, dense[:, c]) for c in range(3)], 1)
         kv = np.round(np.interp(t, s, kid.astype(float) + 0.0)).astype(int)
@@ -383,6 +427,7 @@ def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
         pts = relax(pts)
         dmin = G.min_nonadjacent_distance(pts, min_gap=3)
         if dmin < 3.0 * CABLE_RADIUS:
+            _debug.append(("dmin", dmin))
             continue
         # alternate which end the series is measured from, evenly over seeds
         if (seed // 8) % 2 == 1:

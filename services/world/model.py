@@ -7,6 +7,13 @@ the camera image. The black foam is 1.0 m x 0.75 m (|x| <= 0.5); the cardboard e
 are the strips 0.5 < |x| <= 0.6. The floor lies 0.75 m below the table top: a cable end that
 slides off hangs out of reach and out of view.
 
+Cable stiffness: SIM-NOTES' Young's modulus of 1e7 Pa makes an elastic rod that the table's
+friction cannot hold in a loop smaller than about 27 cm across (bending EI/r^2 against
+friction mu*lambda*g*r: r^3 = EI / (mu lambda g) = 14 cm at 1e7): laid-out dense knots sprang
+open to 25 cm within a second. The real braided cable keeps its knots' size (plasticity and
+internal friction that an elastic rod lacks), so the modulus here is 3e5 Pa (EI = 3.5e-5 N m^2),
+at which loose knots keep their shape and dense ones relax to about 9-10 cm.
+
 Cable: a 1D flexcomp of `N_SEG` segments (vertex bodies `cable_0` .. `cable_{N_SEG}`, each
 with three slide joints), parameters from ../shared/SIM-NOTES.md. Its rest shape is the
 straight line in the XML; `World.reset` sets the knotted shape through qpos. Each end vertex
@@ -42,7 +49,7 @@ N_VERT = N_SEG + 1
 SEG_LEN = CABLE_LENGTH / N_SEG
 CABLE_RADIUS = 0.0035
 CABLE_MASS = 0.16
-YOUNG = 1e7
+YOUNG = 3e5                 # Pa; see the note below
 
 PLUG_RADIUS = 0.006         # physics: a sphere on each end vertex
 PLUG_MASS = 0.015
@@ -57,11 +64,12 @@ TIMESTEP = 0.002
 
 # --- robot layout ---------------------------------------------------------------------
 # YuMi's shoulders overhang the table: each arm's base point (its shoulder projected on the
-# table top) lies 0.25 m either side of the centre line, 0.12 m in from the near edge.
-# With a 0.56 m reach sphere around each base, 96% of the 1.2 m x 0.75 m surface (and all of
-# the 1.0 m foam but its two far corners) lies within reach of at least one arm.
+# table top) lies 0.25 m either side of the centre line, 0.175 m in from the near edge
+# (y = -0.20). With a 0.56 m reach sphere around each base, 94% of the 1.2 m x 0.75 m
+# surface lies within reach of at least one arm (`reach.table_coverage()`); what is out of
+# reach are the two far corners and the outer ends of the cardboard strips.
 ARM_NAMES = ("left", "right")
-ARM_BASES = np.array([[-0.25, -0.255, TABLE_TOP_Z], [0.25, -0.255, TABLE_TOP_Z]])
+ARM_BASES = np.array([[-0.25, -0.20, TABLE_TOP_Z], [0.25, -0.20, TABLE_TOP_Z]])
 ARM_REACH = 0.56
 ARM_Z_MAX = 0.45            # highest gripper position above the table top
 ARM_Z_MIN = TABLE_TOP_Z     # lowest (the fingertips touch the foam)
@@ -71,9 +79,14 @@ PARK_FLOOR = np.array([[-1.0, 0.5, -3.0], [1.0, 0.5, -3.0]])
 LIFT_PARK = np.array([[-2.0, 0.0, -4.0], [2.0, 0.0, -4.0]])
 
 # --- camera (defaults; camera.py may override) -------------------------------------------
-CAM_POS = np.array([0.0, -0.30, 1.05])
-CAM_TARGET = np.array([0.0, -0.02, 0.0])
-CAM_FOVY = 58.0
+# 1.2 m above the table, 0.15 m toward the robot, looking at (0, -0.03, 0): a 6 degree tilt.
+# With a 54 degree vertical field of view the frame spans about 1.63 m x 1.22 m of the table
+# plane (2.55 mm per pixel at 640x480, the cable about 2.7 px wide; 1.6 mm per pixel at
+# 1032x772), the table fills about three quarters of the width and the grippers' home poses
+# lie in the bottom margin.
+CAM_POS = np.array([0.0, -0.15, 1.20])
+CAM_TARGET = np.array([0.0, -0.03, 0.0])
+CAM_FOVY = 54.0
 
 CONTACT_SOLREF = "0.002 1"
 CONTACT_SOLIMP = "0.95 0.99 0.001"
@@ -109,6 +122,22 @@ def _cage_xml(a: int) -> str:
     </body>"""
 
 
+def camera_axes(pos, target) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(right, up, forward) unit vectors of a camera at `pos` looking at `target`, image up
+    toward +y (the far side of the table), image right toward +x."""
+    f = np.asarray(target, float) - np.asarray(pos, float)
+    f /= np.linalg.norm(f)
+    right = np.cross(f, [0.0, 1.0, 0.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, f)
+    return right, up, f
+
+
+def _xyaxes(pos, target) -> str:
+    r, u, _ = camera_axes(pos, target)
+    return " ".join(f"{v:.9f}" for v in (*r, *u))
+
+
 def build_xml() -> str:
     """The cell's MJCF (without the plugs, which `build_model` adds through MjSpec)."""
     n = N_VERT
@@ -132,6 +161,7 @@ def build_xml() -> str:
   <option timestep="{TIMESTEP}" integrator="discrete" solver="Newton" iterations="50"
           tolerance="1e-7" cone="pyramidal"/>
   <size memory="64M"/>
+  <statistic extent="2" center="0 0 0"/>
   <visual>
     <global offwidth="1280" offheight="1024" fovy="{CAM_FOVY}"/>
     <quality shadowsize="2048" offsamples="4"/>
@@ -139,7 +169,9 @@ def build_xml() -> str:
     <map znear="0.05" zfar="10"/>
   </visual>
   <asset>
-    <material name="foam" rgba="0.16 0.16 0.165 1" specular="0.02" shininess="0.05" reflectance="0"/>
+    <texture name="foam_tex" type="2d" builtin="flat" rgb1="1 1 1" mark="random" random="0.25"
+             markrgb="0.8 0.8 0.8" width="1024" height="1024"/>
+    <material name="foam" texture="foam_tex" texrepeat="3 3" rgba="0.16 0.16 0.165 1" specular="0.02" shininess="0.05" reflectance="0"/>
     <material name="cardboard" rgba="0.30 0.28 0.25 1" specular="0.05" shininess="0.1"/>
     <material name="floor" rgba="0.10 0.10 0.10 1" specular="0" shininess="0"/>
     <material name="cable" rgba="0.93 0.93 0.92 1" specular="0.3" shininess="0.3"/>
@@ -152,8 +184,7 @@ def build_xml() -> str:
            diffuse="0.6 0.6 0.6" specular="0.1 0.1 0.1" castshadow="true"/>
     <light name="fill" pos="-0.6 0.5 1.8" dir="0.3 -0.25 -1" directional="true"
            diffuse="0.25 0.25 0.25" specular="0 0 0" castshadow="false"/>
-    <camera name="overhead" mode="targetbody" target="cam_target" pos="{cp[0]} {cp[1]} {cp[2]}" fovy="{CAM_FOVY}"/>
-    <body name="cam_target" pos="{ct[0]} {ct[1]} {ct[2]}"/>
+    <camera name="overhead" pos="{cp[0]} {cp[1]} {cp[2]}" xyaxes="{_xyaxes(CAM_POS, CAM_TARGET)}" fovy="{CAM_FOVY}"/>
     <geom name="floor" type="plane" size="4 4 0.1" pos="0 0 {FLOOR_Z}" material="floor" friction="0.8"/>
     <geom name="table" type="box" size="{FOAM_HALF_X} {TABLE_HALF_Y} {TABLE_THICK / 2}"
           pos="0 0 {TABLE_TOP_Z - TABLE_THICK / 2}" material="foam" friction="0.8" condim="3"

@@ -1,0 +1,1 @@
+"""The motion service: the paper's primitives, on the simulated world or a real robot."""

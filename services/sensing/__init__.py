@@ -1,0 +1,1 @@
+"""The sensing service: camera frames on request (rendered simulation, real camera, or files)."""

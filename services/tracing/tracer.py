@@ -1,0 +1,270 @@
+"""The analytic multi-hypothesis cable tracer of SGTM 2.0.
+
+From a start pixel it keeps a beam of candidate paths over the cable's pixels and expands each
+by successor points that do not turn sharply from its direction. A path ends on entering a
+target box (knot mode), after a fixed length along the cable (endpoint mode), or where the
+cable ends (a dead end). A box is fitted to the end points of all final paths: wider than 24 px
+(knot mode) or 12 px (endpoint mode) in frames of the paper's 1032 px width (scaled with the
+frame's width) gives TRACE_UNCERTAIN; otherwise TRACE_CERTAIN with the best path.
+
+The cable is segmented by brightness (the paper's assumption: it can be told from the
+background by colour thresholding). Work is bounded: at most `max_steps` expansions of at most
+`beam` paths.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+PAPER_WIDTH_PX = 1032.0
+
+
+@dataclass
+class TracerConfig:
+    step_px: float = 6.0  # successor distance at 1032 px width (scaled)
+    max_turn_deg: float = 40.0  # successors turning more than this are not candidates
+    n_turns: int = 9  # candidate directions spread over [-max_turn, +max_turn]
+    beam: int = 12  # paths kept per step
+    children: int = 3  # successors of one path that compete for the beam
+    merge_px: float = 3.0  # paths whose heads meet with the same heading are one hypothesis
+    knot_box_px: float = 24.0  # end-box size above which a knot trace is uncertain (1032 px)
+    endpoint_box_px: float = 12.0  # ... an endpoint-grasp trace (1032 px)
+    endpoint_length_m: float = 0.05  # endpoint mode stops this far along the cable
+    max_length_m: float = 3.0  # no trace is longer than the cable
+    max_steps: int = 600
+    snap_px: float = 8.0  # the start may lie this far from the cable (1032 px)
+    min_dead_end_steps: int = 4  # shorter dead ends (the plug's own tip) are not final paths
+    turn_weight: float = 1.0
+    center_weight: float = 0.6
+
+
+@dataclass
+class Path:
+    pts: np.ndarray  # n x 2 (u, v)
+    heading: float  # radians, image frame (u right, v down)
+    score: float = 0.0
+    length_px: float = 0.0
+    length_m: float = 0.0
+    target: int = -1
+    done: str = ""  # "", "target", "length", "dead-end", "steps"
+
+    @property
+    def points(self) -> list[tuple[float, float]]:
+        return [(float(u), float(v)) for u, v in self.pts]
+
+
+@dataclass
+class TraceOutput:
+    status: str
+    paths: list[Path]
+    best: int
+    end_box: tuple[float, float, float, float]
+    target: int = -1
+    reason: str = ""
+    steps: int = 0
+    mask: np.ndarray | None = field(default=None, repr=False)
+
+
+def cable_mask(rgb: np.ndarray) -> np.ndarray:
+    """Bright cable on a dark table: a threshold halfway between the table and the cable."""
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
+    table = float(np.median(gray))
+    bright = float(np.percentile(gray, 99.7))
+    thr = table + max(0.5 * (bright - table), 40.0)
+    mask = (gray > thr).astype(np.uint8)
+    return mask
+
+
+def _box_of(points: list[tuple[float, float]]) -> tuple[float, float, float, float]:
+    a = np.asarray(points, float)
+    return float(a[:, 0].min()), float(a[:, 1].min()), float(a[:, 0].max()), float(a[:, 1].max())
+
+
+def _in_box(p: tuple[float, float], box) -> bool:
+    return box[0] <= p[0] <= box[2] and box[1] <= p[1] <= box[3]
+
+
+class Tracer:
+    def __init__(self, config: TracerConfig | None = None):
+        self.cfg = config or TracerConfig()
+
+    def trace(
+        self,
+        rgb: np.ndarray,
+        start: tuple[float, float],
+        mode: str,
+        targets: list[tuple[float, float, float, float]] = (),
+        metres_per_px: float | np.ndarray = 0.002,
+    ) -> TraceOutput:
+        """Trace from `start` (u, v). `metres_per_px` is a scalar or an H x W map (from depth)."""
+        cfg = self.cfg
+        h, w = rgb.shape[:2]
+        scale = w / PAPER_WIDTH_PX
+        step = max(2.0, cfg.step_px * scale)
+        mask = cable_mask(rgb)
+        # centre-line strength: distance to the background, so paths keep to the middle
+        dist = cv2.distanceTransform(mask, cv2.DIST_L2, 3)
+        near = cv2.dilate(mask, np.ones((3, 3), np.uint8))
+
+        mpp = metres_per_px if np.ndim(metres_per_px) == 0 else None
+        mpp_map = None if mpp is not None else np.asarray(metres_per_px, np.float32)
+
+        def on_cable(u: float, v: float) -> bool:
+            return bool(self._on_cable(near, np.array([[u, v]]))[0])
+
+        def m_per_px(u: float, v: float) -> float:
+            if mpp is not None:
+                return float(mpp)
+            return float(mpp_map[min(h - 1, max(0, int(v))), min(w - 1, max(0, int(u)))])
+
+        s = self._snap(mask, start, cfg.snap_px * scale)
+        if s is None:
+            return TraceOutput("TRACE_OFF_CABLE", [], -1, (start[0], start[1], start[0], start[1]),
+                               reason=f"no cable pixel within {cfg.snap_px * scale:.1f} px of the start {start}", mask=mask)
+
+        limit_m = cfg.endpoint_length_m if mode == "endpoint" else cfg.max_length_m
+        turns = np.radians(np.linspace(-cfg.max_turn_deg, cfg.max_turn_deg, cfg.n_turns))
+
+        # first step: any direction with cable one step out
+        beam: list[Path] = []
+        for ang in np.radians(np.arange(0, 360, 15)):
+            p = (s[0] + step * math.cos(ang), s[1] + step * math.sin(ang))
+            if on_cable(*p) and on_cable(s[0] + 0.5 * step * math.cos(ang), s[1] + 0.5 * step * math.sin(ang)):
+                beam.append(Path(np.array([s, p], float), float(ang), score=float(dist[int(p[1]), int(p[0])]) * cfg.center_weight,
+                                 length_px=step, length_m=step * m_per_px(*p)))
+        beam = self._merge(beam, cfg.merge_px * scale * 2)
+        finals: list[Path] = []
+        steps = 0
+        while beam and steps < cfg.max_steps:
+            steps += 1
+            nxt: list[Path] = []
+            for path in beam:
+                head = path.pts[-1]
+                angs = path.heading + turns
+                dirs = np.stack([np.cos(angs), np.sin(angs)], 1)
+                cand = head + step * dirs
+                mids = head + 0.5 * step * dirs
+                ok = self._on_cable(near, cand) & self._on_cable(near, mids)
+                if ok.any():
+                    ok &= ~self._revisits(path, cand, dirs, step)
+                if not ok.any():
+                    if len(path.pts) - 1 >= cfg.min_dead_end_steps:
+                        path.done = "dead-end"
+                        finals.append(path)
+                    continue
+                centre = dist[np.round(cand[:, 1]).astype(int).clip(0, h - 1), np.round(cand[:, 0]).astype(int).clip(0, w - 1)]
+                gain = -cfg.turn_weight * turns**2 + cfg.center_weight * np.minimum(centre, 2.0)
+                # the best few children of each path go on to the beam selection
+                for k in sorted(np.nonzero(ok)[0], key=lambda k: -gain[k])[: cfg.children]:
+                    p = (float(cand[k, 0]), float(cand[k, 1]))
+                    np_ = Path(np.vstack([path.pts, cand[k]]), float(angs[k]), score=path.score + float(gain[k]),
+                               length_px=path.length_px + step, length_m=path.length_m + step * m_per_px(*p))
+                    hit = next((i for i, b in enumerate(targets) if _in_box(p, b)), -1) if mode == "knot" else -1
+                    if hit >= 0:
+                        np_.done, np_.target = "target", hit
+                        finals.append(np_)
+                    elif np_.length_m >= limit_m:
+                        np_.done = "length"
+                        finals.append(np_)
+                    else:
+                        nxt.append(np_)
+            nxt.sort(key=lambda p: -p.score)
+            beam = self._merge(nxt, cfg.merge_px * scale)[: cfg.beam]
+        for p in beam:  # out of budget: still an end
+            p.done = "steps"
+        finals += beam
+        finals = self._drop_side_branches(finals, 2.5 * step)
+        if not finals:
+            return TraceOutput("TRACE_UNCERTAIN", [], -1, (s[0], s[1], s[0], s[1]),
+                               reason="the cable ends right at the start", steps=steps, mask=mask)
+        # in knot mode a path reaching a target is worth more than one that ran out
+        finals.sort(key=lambda p: (p.done != "target" if mode == "knot" else False, -p.score / max(1, len(p.pts))))
+        finals = self._merge(finals, cfg.merge_px * scale)
+        end_box = _box_of([tuple(p.pts[-1]) for p in finals])
+        limit_px = (cfg.knot_box_px if mode == "knot" else cfg.endpoint_box_px) * scale
+        wide = max(end_box[2] - end_box[0], end_box[3] - end_box[1]) > limit_px
+        best = finals[0]
+        status = "TRACE_UNCERTAIN" if wide or (mode == "knot" and best.done != "target") else "TRACE_CERTAIN"
+        reason = ""
+        if mode == "knot" and best.done != "target":
+            reason = "no path reached a target box"
+        elif wide:
+            reason = f"final paths end {end_box[2] - end_box[0]:.0f} x {end_box[3] - end_box[1]:.0f} px apart (limit {limit_px:.0f})"
+        return TraceOutput(status, finals, 0, end_box, target=best.target, reason=reason, steps=steps, mask=mask)
+
+    @staticmethod
+    def _snap(mask: np.ndarray, p: tuple[float, float], radius: float) -> tuple[float, float] | None:
+        h, w = mask.shape
+        r = int(math.ceil(radius))
+        u0, v0 = int(round(p[0])), int(round(p[1]))
+        ys, xs = np.nonzero(mask[max(0, v0 - r): v0 + r + 1, max(0, u0 - r): u0 + r + 1])
+        if len(xs) == 0:
+            return None
+        xs = xs + max(0, u0 - r)
+        ys = ys + max(0, v0 - r)
+        d = (xs - p[0]) ** 2 + (ys - p[1]) ** 2
+        i = int(np.argmin(d))
+        if d[i] > radius**2:
+            return None
+        return float(xs[i]), float(ys[i])
+
+    @staticmethod
+    def _on_cable(near: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        h, w = near.shape
+        iu, iv = np.round(pts[:, 0]).astype(int), np.round(pts[:, 1]).astype(int)
+        inside = (iu >= 0) & (iu < w) & (iv >= 0) & (iv < h)
+        out = np.zeros(len(pts), bool)
+        out[inside] = near[iv[inside], iu[inside]] > 0
+        return out
+
+    @staticmethod
+    def _revisits(path: Path, cand: np.ndarray, dirs: np.ndarray, step: float) -> np.ndarray:
+        """A path may cross itself (knots do) but not run along its own trail: reject a step
+        onto its last few points, or onto an earlier point while moving (anti)parallel to the
+        trail there."""
+        pts = path.pts
+        d2 = ((cand[:, None, :] - pts[None, :, :]) ** 2).sum(2)  # candidates x points
+        near = d2 < (0.8 * step) ** 2
+        bad = near[:, -6:].any(1)
+        if near[:, :-6].any():
+            trail = np.gradient(pts, axis=0) if len(pts) > 1 else np.zeros_like(pts)
+            trail /= np.linalg.norm(trail, axis=1, keepdims=True) + 1e-9
+            parallel = np.abs(dirs @ trail.T) > math.cos(math.radians(35))
+            bad |= (near & parallel)[:, :-6].any(1)
+        return bad
+
+    @staticmethod
+    def _drop_side_branches(finals: list[Path], radius: float) -> list[Path]:
+        """A dead end next to another, longer final path is a hypothesis that slid off the
+        side of the same strand, not a place the cable ends: drop it."""
+        keep = []
+        for p in finals:
+            if p.done == "dead-end":
+                end = p.pts[-1]
+                if any(len(q.pts) > len(p.pts) and (((q.pts - end) ** 2).sum(1) < radius**2).any()
+                       for q in finals if q is not p):
+                    continue
+            keep.append(p)
+        return keep
+
+    @staticmethod
+    def _merge(paths: list[Path], radius: float) -> list[Path]:
+        """Keep the best of paths whose heads coincide with about the same heading."""
+        kept: list[Path] = []
+        for p in paths:  # best first
+            hp = p.pts[-1]
+            dup = False
+            for k in kept:
+                # same heading, and the head on the other's last few points: one hypothesis,
+                # perhaps a step behind
+                if abs(math.remainder(p.heading - k.heading, 2 * math.pi)) < math.radians(30) and (
+                        ((k.pts[-3:] - hp) ** 2).sum(1) < radius**2).any():
+                    dup = True
+                    break
+            if not dup:
+                kept.append(p)
+        return kept

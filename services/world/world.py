@@ -1,0 +1,482 @@
+"""`World`: the physics of the cell, its initial states and a low-level gripper API.
+
+Everything here advances simulated time only through `World.step`; every gripper action
+returns the simulated seconds it took. The motion primitives (services/motion) build on
+`move`, `move_arms`, `pinch`, `cage`, `release` and `rotate_wrist`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import mujoco
+
+from . import geometry as G
+from . import knots as K
+from . import model as M
+from .reach import DEFAULT_SPEED, MAX_SPEED, arm_index, reachable
+
+GRASP_TOLERANCE = 0.006     # a grasp farther than this from the cable centre line misses
+APPROACH_HEIGHT = 0.04      # grippers come down the last 4 cm vertically
+APPROACH_SPEED = 0.15       # m/s for that last vertical approach
+RELEASE_TIME = 0.1          # s the jaws take to open
+LIFT_SPEED = 0.5            # m/s, the person raising the endpoints in the initial state
+LIFT_MAX = 0.80             # m above the table, as high as a person lifts
+
+MODE_OPEN, MODE_PINCH, MODE_CAGE = 0, 1, 2
+MODE_NAMES = {MODE_OPEN: "open", MODE_PINCH: "pinch", MODE_CAGE: "cage"}
+
+
+class Unreachable(ValueError):
+    """A gripper target outside the arm's reach or speed limits."""
+
+
+@dataclass
+class GraspResult:
+    success: bool
+    time: float                 # simulated seconds, approach included
+    distance: float             # from the target to the nearest cable centre-line point
+    segment: int = -1           # the cable segment (vertices segment, segment + 1) grasped
+    reason: str = ""
+
+
+@dataclass
+class ResetInfo:
+    tier: int
+    seed: int
+    knots: list                  # KnotSpec per knot, in order from endpoint 0
+    knot_vertex_ranges: list     # (i0, i1) vertices each knot occupies in the flat layout
+    lift_heights: tuple          # how high each endpoint was raised before the drop (m)
+    sim_time: float
+    layout_attempts: int = 1
+    extras: dict = field(default_factory=dict)
+
+
+def _yaw_quat(yaw: float) -> np.ndarray:
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def _quat_yaw(q: np.ndarray) -> float:
+    return float(2 * np.arctan2(q[3], q[0]))
+
+
+class World:
+    """The simulated cell. One MuJoCo model and data; not thread-safe."""
+
+    def __init__(self, timestep: float = M.TIMESTEP):
+        self.model = M.build_model()
+        self.model.opt.timestep = timestep
+        self.data = mujoco.MjData(self.model)
+        self.ids = M.Ids(self.model)
+        m = self.model
+        self._bend_idx = 4 + 4 * np.arange(int(m.flex_bending[0]))
+        self._bend0 = m.flex_bending[self._bend_idx].copy()
+        self._eq_data0 = m.eq_data.copy()
+        self._eq_obj2id0 = m.eq_obj2id.copy()
+        self.bend_scale = 1.0
+        self.mode = np.zeros(2, int)                 # per arm: open / pinch / cage
+        self.grip_segment = np.full(2, -1)
+        self.yaw = np.zeros(2)
+        self.info: ResetInfo | None = None
+        self._park_all()
+        mujoco.mj_forward(m, self.data)
+
+    # --- basic state ------------------------------------------------------------------
+    @property
+    def sim_time(self) -> float:
+        return float(self.data.time)
+
+    def cable_points(self) -> np.ndarray:
+        """(N_VERT, 3) positions of the cable's vertices, endpoint 0 first."""
+        return self.data.xpos[self.ids.vert_body].copy()
+
+    def endpoints(self) -> np.ndarray:
+        """(2, 3): positions of endpoint 0 and endpoint 1 (the plugs)."""
+        return self.data.xpos[self.ids.vert_body[[0, -1]]].copy()
+
+    def hand_pose(self, arm) -> tuple[np.ndarray, float]:
+        a = arm_index(arm)
+        return self.data.mocap_pos[self.ids.hand[a]].copy(), float(self.yaw[a])
+
+    def set_bending(self, scale: float):
+        self.bend_scale = float(scale)
+        self.model.flex_bending[self._bend_idx] = self._bend0 * self.bend_scale
+
+    def step(self, n: int = 1):
+        mujoco.mj_step(self.model, self.data, nstep=int(n))
+
+    def advance(self, seconds: float) -> float:
+        n = int(round(seconds / self.model.opt.timestep))
+        if n > 0:
+            self.step(n)
+        return n * self.model.opt.timestep
+
+    def settle(self, max_time: float = 2.0, vel_tol: float = 0.01, min_time: float = 0.1) -> float:
+        """Advance until every vertex moves slower than vel_tol (m/s), at most max_time."""
+        t0 = self.data.time
+        chunk = 25
+        while self.data.time - t0 < max_time:
+            self.step(chunk)
+            if self.data.time - t0 >= min_time and self.max_speed() < vel_tol:
+                break
+        return float(self.data.time - t0)
+
+    def max_speed(self) -> float:
+        v = self.data.qvel[: 3 * M.N_VERT].reshape(-1, 3)
+        return float(np.linalg.norm(v, axis=1).max())
+
+    # --- state save / restore -------------------------------------------------------------
+    def get_state(self) -> dict:
+        """A small dict of numpy arrays from which `set_state` restores the world exactly."""
+        d, m = self.data, self.model
+        return {
+            "time": np.array([d.time]),
+            "qpos": d.qpos.copy(),
+            "qvel": d.qvel.copy(),
+            "qacc_warmstart": d.qacc_warmstart.copy(),
+            "mocap_pos": d.mocap_pos.copy(),
+            "mocap_quat": d.mocap_quat.copy(),
+            "eq_active": d.eq_active.astype(np.uint8).copy(),
+            "eq_data": m.eq_data.copy(),
+            "eq_obj2id": m.eq_obj2id.copy(),
+            "bend_scale": np.array([self.bend_scale]),
+            "grip_mode": self.mode.copy(),
+            "grip_segment": self.grip_segment.copy(),
+            "yaw": self.yaw.copy(),
+        }
+
+    def set_state(self, s: dict):
+        d, m = self.data, self.model
+        mujoco.mj_resetData(m, d)
+        d.time = float(np.asarray(s["time"]).ravel()[0])
+        d.qpos[:] = s["qpos"]
+        d.qvel[:] = s["qvel"]
+        if "qacc_warmstart" in s:
+            d.qacc_warmstart[:] = s["qacc_warmstart"]
+        d.mocap_pos[:] = s["mocap_pos"]
+        d.mocap_quat[:] = s["mocap_quat"]
+        d.eq_active[:] = np.asarray(s["eq_active"]).astype(bool)
+        m.eq_data[:] = s["eq_data"]
+        m.eq_obj2id[:] = s["eq_obj2id"]
+        self.set_bending(float(np.asarray(s["bend_scale"]).ravel()[0]))
+        self.mode[:] = s["grip_mode"]
+        self.grip_segment[:] = s["grip_segment"]
+        self.yaw[:] = s["yaw"]
+        mujoco.mj_forward(m, d)
+
+    # --- initial states -----------------------------------------------------------------
+    def _park_all(self):
+        d, ids = self.data, self.ids
+        for a in range(2):
+            d.mocap_pos[ids.hand[a]] = M.HAND_HOME[a]
+            d.mocap_quat[ids.hand[a]] = _yaw_quat(0.0)
+            self._park_cage(a)
+        for e in range(2):
+            d.mocap_pos[ids.lift[e]] = M.LIFT_PARK[e]
+        self.yaw[:] = 0.0
+        self.mode[:] = MODE_OPEN
+        self.grip_segment[:] = -1
+
+    def _park_cage(self, a: int):
+        d, ids = self.data, self.ids
+        d.mocap_pos[ids.cage[a]] = M.PARK[a]
+        d.mocap_pos[ids.cagefloor[a]] = M.PARK_FLOOR[a]
+        d.mocap_quat[ids.cage[a]] = [1, 0, 0, 0]
+        d.mocap_quat[ids.cagefloor[a]] = [1, 0, 0, 0]
+
+    def set_cable(self, points: np.ndarray):
+        """Put the cable's vertices at `points` (N_VERT, 3), at rest."""
+        q = (np.asarray(points, float) - self.ids.vert_body0).ravel()
+        self.data.qpos[self.ids.vert_qadr[0]: self.ids.vert_qadr[0] + 3 * M.N_VERT] = q
+        self.data.qvel[:] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    def _clear(self):
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        m.eq_data[:] = self._eq_data0
+        m.eq_obj2id[:] = self._eq_obj2id0
+        d.eq_active[:] = False
+        self._park_all()
+        self.set_bending(1.0)
+
+    def reset(self, tier: int, seed: int, drop: bool = True) -> ResetInfo:
+        """The paper's initial state for (tier, seed): lay the knots flat, ramp the bending
+        stiffness in while it settles, raise both endpoints as high as possible without
+        lifting the knots (at most LIFT_MAX), drop them, settle. A pure function of
+        (tier, seed): the same arguments give bit-identical qpos."""
+        lay = K.layout(tier, seed)
+        self._clear()
+        self.set_cable(lay.points)
+        # bending ramp: 2% for 0.3 s, up to 100% over 0.7 s (SIM-NOTES)
+        self.set_bending(0.02)
+        self.advance(0.3)
+        nr = int(round(0.7 / self.model.opt.timestep))
+        for k in range(0, nr, 10):
+            self.set_bending(0.02 + 0.98 * (k + 10) / nr)
+            self.step(10)
+        self.set_bending(1.0)
+        self.settle(max_time=0.6, vel_tol=0.01)
+        heights = (0.0, 0.0)
+        if drop:
+            heights = self._lift_and_drop(lay.knot_vertex_ranges)
+        self.data.time = 0.0
+        self.info = ResetInfo(tier, seed, lay.knots, lay.knot_vertex_ranges, heights, 0.0,
+                              lay.attempts)
+        mujoco.mj_forward(self.model, self.data)
+        return self.info
+
+    def _lift_and_drop(self, ranges) -> tuple[float, float]:
+        """Raise both endpoints vertically until the knot nearest each starts to move (or
+        LIFT_MAX), hold, release, settle. Returns the two heights reached."""
+        m, d, ids = self.model, self.data, self.ids
+        pts0 = self.cable_points()
+        first = min(r[0] for r in ranges)
+        last = max(r[1] for r in ranges)
+        guard = [first, last]            # the knot vertex nearest each end
+        start = pts0[[0, -1]].copy()
+        for e, v in enumerate((0, M.N_SEG)):
+            d.mocap_pos[ids.lift[e]] = start[e]
+            m.eq_data[ids.lift_eq[e], 0:6] = 0.0
+            d.eq_active[ids.lift_eq[e]] = True
+        dz = LIFT_SPEED * m.opt.timestep
+        moving = [True, True]
+        height = [0.0, 0.0]
+        knot_idx = np.arange(first, last + 1)
+        ref = pts0[knot_idx]
+        while any(moving):
+            for e in range(2):
+                if moving[e]:
+                    height[e] += dz
+                    d.mocap_pos[ids.lift[e], 2] = start[e, 2] + height[e]
+                    if height[e] >= LIFT_MAX:
+                        moving[e] = False
+            self.step(1)
+            if int(round(d.time / m.opt.timestep)) % 5 == 0:
+                p = d.xpos[ids.vert_body[knot_idx]]
+                disp = np.linalg.norm(p - ref, axis=1)
+                for e in range(2):
+                    if not moving[e]:
+                        continue
+                    # the knot vertices nearest this end (within 5 vertices of the guard)
+                    sel = slice(0, 6) if e == 0 else slice(len(knot_idx) - 6, len(knot_idx))
+                    if disp[sel].max() > 0.008 or (p[sel, 2] - ref[sel, 2]).max() > 0.003:
+                        moving[e] = False
+        self.advance(0.2)
+        d.eq_active[ids.lift_eq] = False
+        for e in range(2):
+            d.mocap_pos[ids.lift[e]] = M.LIFT_PARK[e]
+        self.advance(0.3)
+        self.settle(max_time=3.0, vel_tol=0.01)
+        return float(height[0]), float(height[1])
+
+    # --- grippers -----------------------------------------------------------------------
+    def _sync_cage(self, a: int):
+        d, ids = self.data, self.ids
+        if self.mode[a] == MODE_CAGE:
+            p, q = d.mocap_pos[ids.hand[a]], d.mocap_quat[ids.hand[a]]
+            d.mocap_pos[ids.cage[a]] = p
+            d.mocap_quat[ids.cage[a]] = q
+            d.mocap_pos[ids.cagefloor[a]] = p
+            d.mocap_quat[ids.cagefloor[a]] = q
+
+    def move_arms(self, targets: dict, speed: float = DEFAULT_SPEED, yaw: dict | None = None,
+                  wrist_amp: float = 0.0, wrist_hz: float = 0.0, check: bool = True) -> float:
+        """Move the grippers in `targets` ({arm: xyz}) along straight lines, simultaneously,
+        the longest at `speed` (m/s), the others in the same time; optional final wrist yaw
+        per arm ({arm: radians}, interpolated) plus a sinusoidal wrist motion of amplitude
+        `wrist_amp` (rad) at `wrist_hz`. Physics advances while they move. Returns the
+        simulated seconds taken. Raises Unreachable for a target out of reach or a speed
+        over MAX_SPEED (when check)."""
+        d, ids, dt = self.data, self.ids, self.model.opt.timestep
+        if check and not (0 < speed <= MAX_SPEED):
+            raise Unreachable(f"speed {speed} m/s outside (0, {MAX_SPEED}]")
+        arms = [arm_index(a) for a in targets]
+        goal = {arm_index(a): np.asarray(p, float) for a, p in targets.items()}
+        yaw = {arm_index(a): float(v) for a, v in (yaw or {}).items()}
+        if check:
+            for a in arms:
+                if not reachable(a, goal[a]):
+                    raise Unreachable(f"arm {M.ARM_NAMES[a]}: {np.round(goal[a], 3).tolist()} out of reach")
+        start = {a: d.mocap_pos[ids.hand[a]].copy() for a in arms}
+        yaw0 = {a: float(self.yaw[a]) for a in arms}
+        dist = max([np.linalg.norm(goal[a] - start[a]) for a in arms] + [0.0])
+        dur = dist / speed
+        n = max(1, int(np.ceil(dur / dt)))
+        for k in range(1, n + 1):
+            f = k / n
+            for a in arms:
+                d.mocap_pos[ids.hand[a]] = start[a] + f * (goal[a] - start[a])
+                y = yaw0[a] + f * (yaw.get(a, yaw0[a]) - yaw0[a])
+                if wrist_amp:
+                    y += wrist_amp * np.sin(2 * np.pi * wrist_hz * k * dt)
+                self.yaw[a] = y
+                d.mocap_quat[ids.hand[a]] = _yaw_quat(y)
+                self._sync_cage(a)
+            self.step(1)
+        return n * dt
+
+    def move(self, arm, xyz, speed: float = DEFAULT_SPEED, yaw: float | None = None,
+             wrist_amp: float = 0.0, wrist_hz: float = 0.0, check: bool = True) -> float:
+        """Move one gripper in a straight line to `xyz` at `speed`; see `move_arms`."""
+        return self.move_arms({arm: xyz}, speed, None if yaw is None else {arm: yaw},
+                              wrist_amp, wrist_hz, check)
+
+    def rotate_wrist(self, arm, angle: float, rate: float = 3.0) -> float:
+        """Turn the wrist of `arm` by `angle` radians (relative) at `rate` rad/s in place."""
+        a = arm_index(arm)
+        p = self.data.mocap_pos[self.ids.hand[a]].copy()
+        dist_equiv = abs(angle) / max(rate, 1e-6)
+        n = max(1, int(np.ceil(dist_equiv / self.model.opt.timestep)))
+        y0 = float(self.yaw[a])
+        for k in range(1, n + 1):
+            self.yaw[a] = y0 + angle * k / n
+            self.data.mocap_quat[self.ids.hand[a]] = _yaw_quat(self.yaw[a])
+            self.data.mocap_pos[self.ids.hand[a]] = p
+            self._sync_cage(a)
+            self.step(1)
+        return n * self.model.opt.timestep
+
+    def home(self, arm, speed: float = DEFAULT_SPEED) -> float:
+        a = arm_index(arm)
+        t = self.release(a) if self.mode[a] != MODE_OPEN else 0.0
+        return t + self.move(a, M.HAND_HOME[a], speed, yaw=0.0, check=False)
+
+    def nearest_cable_point(self, point) -> tuple[float, int, float, np.ndarray]:
+        """(distance, segment, fraction, closest point) from `point` to the cable centre line.
+        A point given as (x, y) is taken from above: the nearest in the plane, the topmost
+        strand among those within the grasp tolerance."""
+        P = self.cable_points()
+        p = np.asarray(point, float)
+        a, b = P[:-1], P[1:]
+        if p.shape[0] == 2:
+            a2, b2 = a[:, :2], b[:, :2]
+            ab = b2 - a2
+            t = np.clip(((p - a2) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
+            c = a + t[:, None] * (b - a)
+            dist = np.linalg.norm(c[:, :2] - p, axis=1)
+            near = dist <= GRASP_TOLERANCE
+            k = int(np.argmax(np.where(near, c[:, 2], -np.inf))) if near.any() else int(np.argmin(dist))
+        else:
+            ab = b - a
+            t = np.clip(((p - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0, 1)
+            c = a + t[:, None] * ab
+            dist = np.linalg.norm(c - p, axis=1)
+            k = int(np.argmin(dist))
+        return float(dist[k]), k, float(t[k]), c[k]
+
+    def _approach(self, a: int, target: np.ndarray, yaw: float, speed: float) -> float:
+        above = target + np.array([0, 0, APPROACH_HEIGHT])
+        t = self.move(a, above, speed, yaw=yaw, check=False)
+        return t + self.move(a, target, min(speed, APPROACH_SPEED), yaw=yaw, check=False)
+
+    def pinch(self, arm, point, speed: float = DEFAULT_SPEED, approach: bool = True) -> GraspResult:
+        """Go to `point` ((x, y) from above, or (x, y, z)) and close the jaws tight. Grasps the
+        cable segment nearest the point when it lies within GRASP_TOLERANCE (the cable is
+        drawn into the jaws' centre), else closes on nothing. Returns a GraspResult."""
+        a = arm_index(arm)
+        if self.mode[a] != MODE_OPEN:
+            return GraspResult(False, 0.0, np.inf, -1, "gripper not open")
+        p = np.asarray(point, float)
+        dist, k, _, c = self.nearest_cable_point(p)
+        P = self.cable_points()
+        tang = P[k + 1] - P[k]
+        yaw = float(np.arctan2(tang[1], tang[0]))
+        target = np.array([p[0], p[1], c[2]]) if p.shape[0] == 2 else p.copy()
+        if not reachable(a, target):
+            raise Unreachable(f"arm {M.ARM_NAMES[a]}: pinch at {np.round(target, 3).tolist()} out of reach")
+        t = self._approach(a, target, yaw, speed) if approach else 0.0
+        # the cable may have moved under the approach: measure again
+        dist, k, _, c = self.nearest_cable_point(target)
+        if dist > GRASP_TOLERANCE:
+            return GraspResult(False, t, dist, -1, "missed: no cable within the jaws")
+        m, d, ids = self.model, self.data, self.ids
+        hand_p = d.mocap_pos[ids.hand[a]].copy()
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, d.mocap_quat[ids.hand[a]])
+        R = R.reshape(3, 3)
+        P = self.cable_points()
+        for j, v in enumerate((k, k + 1)):
+            e = ids.pinch_eq[a][j]
+            m.eq_obj2id[e] = ids.vert_body[v]
+            # the jaws centre the grasped point: vertex offsets from the closest point
+            m.eq_data[e, 0:3] = R.T @ (P[v] - c + (hand_p - hand_p))
+            m.eq_data[e, 3:6] = 0.0
+            d.eq_active[e] = True
+        self.mode[a] = MODE_PINCH
+        self.grip_segment[a] = k
+        t += self.advance(0.05)
+        return GraspResult(True, t, dist, k)
+
+    def cage(self, arm, point, speed: float = DEFAULT_SPEED, approach: bool = True) -> GraspResult:
+        """Close the cage (a loose tube, 3 mm clearance, 4 cm long, along the cable) around the
+        cable at `point`. The floor slides in flush with the table under the cable and the
+        walls come down from above. Misses when no cable lies within GRASP_TOLERANCE, or
+        when another strand lies inside the tube (the jaws would jam on it)."""
+        a = arm_index(arm)
+        if self.mode[a] != MODE_OPEN:
+            return GraspResult(False, 0.0, np.inf, -1, "gripper not open")
+        p = np.asarray(point, float)
+        dist, k, _, c = self.nearest_cable_point(p)
+        P = self.cable_points()
+        tang = P[k + 1] - P[k]
+        yaw = float(np.arctan2(tang[1], tang[0]))
+        target = np.array([p[0], p[1], max(c[2], M.TABLE_TOP_Z + M.CABLE_RADIUS)]) \
+            if p.shape[0] == 2 else p.copy()
+        if not reachable(a, target):
+            raise Unreachable(f"arm {M.ARM_NAMES[a]}: cage at {np.round(target, 3).tolist()} out of reach")
+        t = 0.0
+        if approach:
+            t += self.move(a, target + np.array([0, 0, APPROACH_HEIGHT]), speed, yaw=yaw, check=False)
+        dist, k, _, c = self.nearest_cable_point(target)
+        if dist > GRASP_TOLERANCE:
+            t += self.move(a, target, APPROACH_SPEED, yaw=yaw, check=False) if approach else 0.0
+            return GraspResult(False, t, dist, -1, "missed: no cable within the jaws")
+        # another strand inside the tube volume?
+        Rz = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
+        loc = (P[:, :2] - target[:2]) @ Rz.T
+        inside = (np.abs(loc[:, 0]) < M.CAGE_LENGTH / 2 + 0.01) & \
+                 (np.abs(loc[:, 1]) < M.CAGE_INNER + M.CAGE_WALL) & \
+                 (np.abs(P[:, 2] - target[2]) < M.CAGE_INNER + M.CAGE_WALL)
+        idx = np.flatnonzero(inside)
+        foreign = idx[np.abs(idx - (k + 0.5)) > 4]
+        if len(foreign):
+            t += self.move(a, target, APPROACH_SPEED, yaw=yaw, check=False) if approach else 0.0
+            return GraspResult(False, t, dist, -1, "blocked: another strand inside the cage")
+        d, ids = self.data, self.ids
+        q = _yaw_quat(yaw)
+        # floor in first (flush with or below the cable), then walls down from above
+        d.mocap_pos[ids.cagefloor[a]] = target
+        d.mocap_quat[ids.cagefloor[a]] = q
+        top = d.mocap_pos[ids.hand[a]].copy()
+        d.mocap_pos[ids.cage[a]] = top
+        d.mocap_quat[ids.cage[a]] = q
+        n = max(1, int(np.ceil(np.linalg.norm(top - target) / APPROACH_SPEED / self.model.opt.timestep)))
+        for j in range(1, n + 1):
+            pj = top + (target - top) * j / n
+            d.mocap_pos[ids.cage[a]] = pj
+            d.mocap_pos[ids.hand[a]] = pj
+            self.step(1)
+        t += n * self.model.opt.timestep
+        self.yaw[a] = yaw
+        self.mode[a] = MODE_CAGE
+        self.grip_segment[a] = k
+        return GraspResult(True, t, dist, k)
+
+    def release(self, arm) -> float:
+        """Open the gripper of `arm` (pinch or cage); the cable falls free. Returns seconds."""
+        a = arm_index(arm)
+        d, ids = self.data, self.ids
+        for e in ids.pinch_eq[a]:
+            d.eq_active[e] = False
+        if self.mode[a] == MODE_CAGE:
+            self._park_cage(a)
+        self.mode[a] = MODE_OPEN
+        self.grip_segment[a] = -1
+        return self.advance(RELEASE_TIME)
+
+    def grip_state(self, arm) -> dict:
+        a = arm_index(arm)
+        return {"mode": MODE_NAMES[int(self.mode[a])], "segment": int(self.grip_segment[a]),
+                "pos": self.data.mocap_pos[self.ids.hand[a]].copy(), "yaw": float(self.yaw[a])}
