@@ -30,6 +30,14 @@ def build_parser() -> argparse.ArgumentParser:
     from services.world import cli as world_cli
 
     world_cli.add_parser(sub)
+    from services.world import datagen
+
+    datagen.add_parser(sub)
+    pt = sub.add_parser("train", help="train the perception networks on sgtm datagen frames")
+    ts = pt.add_subparsers(dest="train_what", required=True)
+    from services.detection import train as train_detection
+
+    train_detection.add_args(ts.add_parser("detection", help="the endpoint and knot detector"))
     return p
 
 
@@ -57,6 +65,14 @@ def main(argv: list[str] | None = None) -> int:
         from services.world import cli as world_cli
 
         return world_cli.run(args)
+    if args.cmd == "datagen":
+        from services.world import datagen
+
+        return datagen.run(args)
+    if args.cmd == "train" and args.train_what == "detection":
+        from services.detection import train as train_detection
+
+        return train_detection.run(args)
     raise AssertionError(args.cmd)
 
 

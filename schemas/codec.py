@@ -16,10 +16,17 @@ import numpy as np
 
 T = TypeVar("T")
 
-_ENCODER = msgspec.msgpack.Encoder()
+def _enc_hook(o: Any) -> Any:
+    """numpy scalars (a point built from an array) travel as plain numbers."""
+    if isinstance(o, np.generic):
+        return o.item()
+    raise NotImplementedError(f"cannot encode {type(o).__name__}")
+
+
+_ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
 
 # dtypes an Array may carry on the wire, little-endian, so a payload means the same everywhere.
-ARRAY_DTYPES = ("|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<f2", "<f4", "<f8", "|b1")
+ARRAY_DTYPES = ("|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8", "|b1")
 
 
 class SchemaError(ValueError):

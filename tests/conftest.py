@@ -72,3 +72,19 @@ def wait_until(pred, timeout: float = 10.0, every: float = 0.05, what: str = "co
             return v
         time.sleep(every)
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def wait_services(bus, names: list[str], procs: list, timeout: float = 180.0) -> None:
+    """Wait for liveliness, failing at once (with its output) if a service process died."""
+    from services.bus import MissingServices
+
+    deadline = time.monotonic() + timeout
+    while True:
+        for p in procs:
+            if p.poll() is not None:
+                raise AssertionError(f"{p.args} exited with {p.returncode}:\n{p.stdout.read().decode(errors='replace')}")
+        try:
+            return bus.wait_for(names, timeout=1.0)
+        except MissingServices:
+            if time.monotonic() > deadline:
+                raise

@@ -35,11 +35,11 @@ def frame_message(seq: int, rgb: np.ndarray, depth: np.ndarray, K: tuple, pose: 
 
 class SimSensing:
     def __init__(self, bus: Bus, width: int, height: int, wait_s: float = 10.0):
-        from services.world.camera import Camera
         from services.world.world import World
 
         self.world = World()
-        self.camera = Camera(self.world, width, height)
+        self.size = (width, height)
+        self.camera = None  # made in the thread that renders: a GL context belongs to one thread
         self.wait_s = wait_s
         self.latest: m.SimState | None = None
         self.cv = threading.Condition()
@@ -60,6 +60,10 @@ class SimSensing:
         if not ok:
             have = "none" if state is None else state.seq
             raise TimeoutError(f"no world state >= {req.min_state_seq} from motion within {self.wait_s:g} s (have {have})")
+        if self.camera is None:
+            from services.world.camera import Camera
+
+            self.camera = Camera(self.world, *self.size)
         self.world.set_state({k: a.numpy() for k, a in state.state.items()})
         # noise and lighting: a pure function of the scene seed and the state
         f = self.camera.render(seed=zlib.crc32(f"{state.render_seed}:{state.seq}".encode()))

@@ -150,6 +150,9 @@ class Camera:
         look = self._appearance(seed)
         r = self._renderer
         data = self.world.data
+        # lights are placed from the model in data (light_xpos): recompute them for this
+        # seed's lighting, else a render shows whatever the last mj_forward left there
+        mujoco.mj_camlight(self.world.model, data)
         r.update_scene(data, camera=self.cam_id)
         self._add_plugs(r.scene)
         rgb = r.render().astype(np.float32)

@@ -58,8 +58,10 @@ def knot_specs(tier: int, seed: int) -> list[KnotSpec]:
     4 seeds. Which end the series is measured from alternates every 8 seeds (`layout`).
     Diameters are drawn uniformly within the size's range from the (tier, seed) generator.
     """
-    if tier not in (1, 2, 3):
-        raise ValueError(f"tier must be 1, 2 or 3, not {tier}")
+    if tier not in (0, 1, 2, 3):
+        raise ValueError(f"tier must be 0 (no knot), 1, 2 or 3, not {tier}")
+    if tier == 0:
+        return []
     rng = np.random.default_rng([17, tier, seed])
     if tier == 1:
         c = seed % 8
@@ -304,10 +306,20 @@ def relax(points: np.ndarray, target: float = 3.3 * CABLE_RADIUS, iters: int = 3
     I, J = np.triu_indices(n, k=min_gap)
     zmin = TABLE_TOP_Z + CABLE_RADIUS
     for _ in range(iters):
+        for _ in range(4):     # segment lengths
+            e = v[1:] - v[:-1]
+            L = np.linalg.norm(e, axis=1)
+            c = (0.5 * (L - SEG_LEN) / np.maximum(L, 1e-12))[:, None] * e
+            v[:-1] += c
+            v[1:] -= c
+        v[:, 2] = np.maximum(v[:, 2], zmin)
         d, s, t, diff = G.segment_distances(v[I], v[I + 1], v[J], v[J + 1], full=True)
         bad = d < target
-        if not bad.any() or d.min() > 0.97 * target:
+        L = np.linalg.norm(v[1:] - v[:-1], axis=1)
+        if (not bad.any() or d.min() > 0.97 * target) and np.abs(L / SEG_LEN - 1).max() < 0.002:
             break
+        if not bad.any():
+            continue
         i, j, s, t, d, diff = I[bad], J[bad], s[bad], t[bad], d[bad], diff[bad]
         nrm = diff / np.maximum(d, 1e-9)[:, None]
         corr = 0.5 * (target - d)[:, None] * nrm * 1.05
@@ -321,12 +333,6 @@ def relax(points: np.ndarray, target: float = 3.3 * CABLE_RADIUS, iters: int = 3
             np.add.at(dv, idx, sign * (w * k)[:, None] * corr)
             np.add.at(cnt, idx, (w > 0).astype(float))
         v += dv / np.maximum(cnt, 1)[:, None]
-        for _ in range(4):     # segment lengths
-            e = v[1:] - v[:-1]
-            L = np.linalg.norm(e, axis=1)
-            c = (0.5 * (L - SEG_LEN) / np.maximum(L, 1e-12))[:, None] * e
-            v[:-1] += c
-            v[1:] -= c
         v[:, 2] = np.maximum(v[:, 2], zmin)
     return v
 
@@ -348,7 +354,9 @@ def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
             gaps *= max(room - 0.1, 0.0) / max(gaps.sum(), 1e-9)
             gaps = np.maximum(gaps, 0.04)
         series = sum(klen) + gaps.sum()
-        if specs[0].placement == "end":
+        if not specs:
+            first = 0.0
+        elif specs[0].placement == "end":
             first = rng.uniform(0.25, 0.45)
         else:
             first = (CABLE_LENGTH - series) / 2 + rng.uniform(-0.10, 0.10)

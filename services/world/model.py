@@ -7,12 +7,13 @@ the camera image. The black foam is 1.0 m x 0.75 m (|x| <= 0.5); the cardboard e
 are the strips 0.5 < |x| <= 0.6. The floor lies 0.75 m below the table top: a cable end that
 slides off hangs out of reach and out of view.
 
-Cable stiffness: SIM-NOTES' Young's modulus of 1e7 Pa makes an elastic rod that the table's
-friction cannot hold in a loop smaller than about 27 cm across (bending EI/r^2 against
-friction mu*lambda*g*r: r^3 = EI / (mu lambda g) = 14 cm at 1e7): laid-out dense knots sprang
-open to 25 cm within a second. The real braided cable keeps its knots' size (plasticity and
-internal friction that an elastic rod lacks), so the modulus here is 3e5 Pa (EI = 3.5e-5 N m^2),
-at which loose knots keep their shape and dense ones relax to about 9-10 cm.
+Cable stiffness: SIM-NOTES' Young's modulus of 1e7 Pa (EI = 1.2e-3 N m^2) makes an elastic
+rod that table friction alone holds in no loop smaller than about 28 cm across (bending
+against friction: r^3 = EI / (mu lambda g), r = 14 cm); laid-out dense knots sprang open to
+20-25 cm within a second. The real braided cable keeps its knots' size (plastic memory and
+internal friction, which an elastic rod lacks), so the modulus here is 1e6 Pa
+(EI = 1.2e-4 N m^2, free loops hold from about 13 cm across): loose knots keep their shape,
+dense ones relax from 6.5 cm to about 8 cm (measured, figure-8, edge equality on).
 
 Cable: a 1D flexcomp of `N_SEG` segments (vertex bodies `cable_0` .. `cable_{N_SEG}`, each
 with three slide joints), parameters from ../shared/SIM-NOTES.md. Its rest shape is the
@@ -49,7 +50,7 @@ N_VERT = N_SEG + 1
 SEG_LEN = CABLE_LENGTH / N_SEG
 CABLE_RADIUS = 0.0035
 CABLE_MASS = 0.16
-YOUNG = 3e5                 # Pa; see the note below
+YOUNG = 1e6                 # Pa; see the note above
 
 PLUG_RADIUS = 0.006         # physics: a sphere on each end vertex
 PLUG_MASS = 0.015
@@ -60,6 +61,11 @@ CAGE_CLEARANCE = 0.003
 CAGE_WALL = 0.004           # wall thickness
 CAGE_INNER = CABLE_RADIUS + CAGE_CLEARANCE   # half-size of the free square section
 
+# Timestep and friction cone: SIM-NOTES used 2 ms and pyramidal cones. Elliptic cones cost
+# 35-45% less per step here (fewer constraint rows, same Newton iterations) and hold the
+# same. 3 and 4 ms kept every knot of tiers 1-2 (seeds 0-5) through the initial-state
+# procedure, but tightening an overhand by a two-arm pull then let strands sink up to 3 mm
+# into each other at 5 N (3 ms), against under 1 mm at up to 21 N with 2 ms: 2 ms it is.
 TIMESTEP = 0.002
 
 # --- robot layout ---------------------------------------------------------------------
@@ -159,7 +165,7 @@ def build_xml() -> str:
     return f"""<mujoco model="sgtm_cell">
   <compiler autolimits="true"/>
   <option timestep="{TIMESTEP}" integrator="discrete" solver="Newton" iterations="50"
-          tolerance="1e-7" cone="pyramidal"/>
+          tolerance="1e-7" cone="elliptic"/>
   <size memory="64M"/>
   <statistic extent="2" center="0 0 0"/>
   <visual>

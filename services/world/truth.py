@@ -47,12 +47,24 @@ knot to endpoint 1 (a single knot to both). Seen from its endpoint e:
    the entry visit; a dilation must pull the grippers at least that far apart (plus margin)
    for the free end to come out.
 
+Measured in the simulator so far (bench/oracle_untangle.py and the notes in its docstring):
+with the motion primitive as it stands the cage loses the cable (at 0.4 m/s the cage floor
+passes under the cable during the lift; the +-0.35 rad wrist oscillation of the 4 cm cage
+throws the cable out during the pull even at 0.1 m/s), so no rule has been validated by
+execution yet. With the cage kept on the cable (0.1 m/s, no wrist oscillation) on one
+overhand (tier 1 seed 1000008), the tail rule slid the knot ~8 vertices AWAY from the free
+end per try (tail 0.43 -> 0.58 -> 0.61 m), while rule="inside" (cage just inside the knot
+beyond the entry crossing) consumed the tail into a dilated loop (tail 0.43 -> 0.17 m, arc 29
+-> 46 vertices) as the paper describes, without untying in three tries. Treat the default
+as provisional until the execution check passes.
+
 When no clear point exists within the search, the point of largest clearance is used and
 `Oracle.cage_clearance` / `pinch_clearance` say how much room there is.
 
 Of the two endpoints of a single knot, `analyse` picks (`Truth.knots[k].endpoint`) the one
-whose oracle is executable: endpoint on the table, cage and pinch within reach of some arm,
-then the shorter tail (a shorter pull); both options are kept in `KnotInfo.options`.
+whose oracle is executable: endpoint on the table, one arm reaching the cage point and the
+other the pinch point, room for both grippers, then the shorter tail (a shorter pull); both
+options are kept in `KnotInfo.options`.
 """
 from __future__ import annotations
 
@@ -64,7 +76,7 @@ import numpy as np
 
 from . import topology as T
 from .model import TABLE_HALF_X, TABLE_HALF_Y, TABLE_TOP_Z
-from .reach import reachable_any
+from .reach import reachable, reachable_any
 
 __all__ = ["Oracle", "KnotInfo", "Truth", "analyse", "oracle_points", "ground_truth",
            "centerline_labels", "knot_crossings", "outside_workspace", "on_table",
@@ -74,7 +86,9 @@ CAGE_OFFSET = 0.03      # m of cable from the entry crossing to the cage point
 CLEARANCE = 0.015       # m, horizontal room around a grasp point to every other strand
 OWN_STRAND = 0.04       # m along the cable within which cable counts as the same strand
 END_KEEP = 0.03         # m, a cage point stays at least this far from the free end
+KNOT_EXTEND = 0.15      # m of cable beyond a knot's arc whose crossings with it still count
 CAGE_TUBE_HALF = 0.025  # m: the cage's jaws reach this far along the cable either side
+CAGE_OFFSET_IN = 0.015  # m, rule 'inside': least cable from the entry crossing into the knot
 CAGE_SEARCH = 0.15      # m of tail searched for a clear cage point
 PINCH_SEARCH = 0.08     # m of loop searched either way for a clear pinch point
 BOX_PAD_PX = 6.0        # knot boxes: padding in pixels (plus BOX_PAD_FRAC of the size)
@@ -100,7 +114,7 @@ class Oracle:
     tail_length_m: float          # cable length from the endpoint to the entry visit
     cage_clearance: float         # m, horizontal room around each point
     pinch_clearance: float
-    reachable: bool               # both points within some arm's reach
+    reachable: bool               # one arm reaches the cage point and the other the pinch
     endpoint_on_table: bool
 
     @property
@@ -224,19 +238,33 @@ def outside_workspace(points: np.ndarray) -> tuple[float, np.ndarray]:
 # oracle
 # ----------------------------------------------------------------------------------------
 def knot_crossings(points: np.ndarray, arc: tuple[int, int], cr: T.Crossings | None = None,
-                   slack: float = 0.5) -> T.Crossings:
-    """The crossings whose two strands both lie within the knot's arc (± slack vertices)."""
+                   slack: float = 1.5, reach: float = KNOT_EXTEND) -> T.Crossings:
+    """The knot's own crossings: those whose two strands both lie within the knot's arc
+    (± `slack` vertices), plus those with one strand in that span and the other at most
+    `reach` metres of cable beyond it. `knot_arcs` gives a minimal sub-curve that still
+    holds the knot once closed, and such a window can stop short of the knot's last
+    crossing (the closure stands in for it): seen from the free end that crossing is still
+    where the tail meets the knot."""
     c = T.crossings(points) if cr is None else cr
     i0, i1 = arc
     lo, hi = i0 - slack, i1 + slack
-    m = (c.s_i >= lo) & (c.s_i <= hi) & (c.s_j >= lo) & (c.s_j <= hi)
-    return c.subset(m)
+    P = np.asarray(points, float)
+    ext = reach / max(float(np.mean(np.linalg.norm(np.diff(P, axis=0), axis=1))), 1e-9)
+    inn_i = (c.s_i >= lo) & (c.s_i <= hi)
+    inn_j = (c.s_j >= lo) & (c.s_j <= hi)
+    near_i = (c.s_i >= lo - ext) & (c.s_i <= hi + ext)
+    near_j = (c.s_j >= lo - ext) & (c.s_j <= hi + ext)
+    return c.subset((inn_i & near_j) | (inn_j & near_i))
 
 
 def oracle_points(points: np.ndarray, arc: tuple[int, int], endpoint: int,
-                  cr: T.Crossings | None = None) -> Optional[Oracle]:
+                  cr: T.Crossings | None = None, rule: str = "tail") -> Optional[Oracle]:
     """Oracle cage and pinch points of the knot on `arc`, untied from `endpoint` (0 or 1), by
-    the tail rule of the module docstring. None when the arc has no crossing."""
+    the tail rule of the module docstring. None when the arc has no crossing.
+
+    rule="inside" (experimental, the paper's wording read literally): the cage goes on the
+    first clear point INTO the knot beyond the entry crossing (at least `CAGE_OFFSET_IN` past
+    it) instead of onto the tail; the pinch is the same."""
     P = np.asarray(points, float)
     L = _arclen(P)
     kc = knot_crossings(P, arc, cr)
@@ -257,6 +285,10 @@ def oracle_points(points: np.ndarray, arc: tuple[int, int], endpoint: int,
         start = end_ell
     stop = ell_e + sgn * (CAGE_OFFSET + CAGE_SEARCH)
     stop = max(stop, end_ell) if endpoint == 0 else min(stop, end_ell)
+    if rule == "inside":
+        start, stop = ell_e - sgn * CAGE_OFFSET_IN, ell_e - sgn * (CAGE_OFFSET_IN + 0.06)
+    elif rule != "tail":
+        raise ValueError(f"rule must be 'tail' or 'inside', not {rule!r}")
     cage_s, cage_c = _search(P, L, start, stop, tube=True)
     # pinch: on the other strand at the entry crossing, the nearest clear point along it
     # (both ways, within PINCH_SEARCH, inside the knot's arc)
@@ -270,7 +302,7 @@ def oracle_points(points: np.ndarray, arc: tuple[int, int], endpoint: int,
     ok, _, pinch_c, pinch_s = max(cands)
     cage, pinch = _at(P, cage_s), _at(P, pinch_s)
     tail = ell_e if endpoint == 0 else total - ell_e
-    reach = bool(np.all(reachable_any(np.stack([cage, pinch]))))
+    reach = any(bool(reachable(a, cage)) and bool(reachable(1 - a, pinch)) for a in (0, 1))
     end_ok = bool(on_table(P[0 if endpoint == 0 else -1])[0])
     return Oracle(int(endpoint), cage, pinch, float(cage_s), float(pinch_s), entry, partner,
                   entry_under, float(tail), float(cage_c), float(pinch_c), reach, end_ok)
@@ -285,7 +317,7 @@ def _choose(options: dict) -> Optional[int]:
     return max(options, key=key)
 
 
-def analyse(points: np.ndarray, n_closures: int = 9) -> Truth:
+def analyse(points: np.ndarray, n_closures: int = 9, rule: str = "tail") -> Truth:
     """Ground truth of the centre line (N, 3): knots, their arcs and oracle points,
     endpoints, the share outside the workspace, untangled."""
     P = np.asarray(points, float)
@@ -297,7 +329,7 @@ def analyse(points: np.ndarray, n_closures: int = 9) -> Truth:
         adj = ([0] if k == 0 else []) + ([1] if k == len(arcs) - 1 else [])
         opts = {}
         for e in adj:
-            o = oracle_points(P, (i0, i1), e, cr)
+            o = oracle_points(P, (i0, i1), e, cr, rule=rule)
             if o is not None:
                 opts[e] = o
         e = _choose(opts)

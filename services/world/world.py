@@ -197,7 +197,7 @@ class World:
         mujoco.mj_resetData(m, d)
         m.eq_data[:] = self._eq_data0
         m.eq_obj2id[:] = self._eq_obj2id0
-        d.eq_active[:] = False
+        d.eq_active[:] = m.eq_active0        # the flex's edge equality stays on
         self._park_all()
         self.set_bending(1.0)
 
@@ -228,10 +228,12 @@ class World:
         return self.info
 
     def _lift_and_drop(self, ranges) -> tuple[float, float]:
-        """Raise both endpoints vertically until the knot nearest each starts to move (or
-        LIFT_MAX), hold, release, settle. Returns the two heights reached."""
+        """Raise both endpoints vertically until the knot nearest each starts to lift (its
+        nearest vertices rise 4 mm) or to be dragged (2.5 cm), or LIFT_MAX; hold 0.2 s,
+        release both, settle. Returns the two heights reached."""
         m, d, ids = self.model, self.data, self.ids
         pts0 = self.cable_points()
+        ranges = [r for r in ranges if r[0] >= 0] or [(M.N_SEG // 2 - 3, M.N_SEG // 2 + 3)]
         first = min(r[0] for r in ranges)
         last = max(r[1] for r in ranges)
         guard = [first, last]            # the knot vertex nearest each end
@@ -261,7 +263,8 @@ class World:
                         continue
                     # the knot vertices nearest this end (within 5 vertices of the guard)
                     sel = slice(0, 6) if e == 0 else slice(len(knot_idx) - 6, len(knot_idx))
-                    if disp[sel].max() > 0.008 or (p[sel, 2] - ref[sel, 2]).max() > 0.003:
+                    # stop when the knot starts to lift (4 mm) or to be dragged (2.5 cm)
+                    if disp[sel].max() > 0.025 or (p[sel, 2] - ref[sel, 2]).max() > 0.004:
                         moving[e] = False
         self.advance(0.2)
         d.eq_active[ids.lift_eq] = False
@@ -371,7 +374,8 @@ class World:
         t = self.move(a, above, speed, yaw=yaw, check=False)
         return t + self.move(a, target, min(speed, APPROACH_SPEED), yaw=yaw, check=False)
 
-    def pinch(self, arm, point, speed: float = DEFAULT_SPEED, approach: bool = True) -> GraspResult:
+    def pinch(self, arm, point, speed: float = DEFAULT_SPEED, approach: bool = True,
+              check: bool = True) -> GraspResult:
         """Go to `point` ((x, y) from above, or (x, y, z)) and close the jaws tight. Grasps the
         cable segment nearest the point when it lies within GRASP_TOLERANCE (the cable is
         drawn into the jaws' centre), else closes on nothing. Returns a GraspResult."""
@@ -384,7 +388,7 @@ class World:
         tang = P[k + 1] - P[k]
         yaw = float(np.arctan2(tang[1], tang[0]))
         target = np.array([p[0], p[1], c[2]]) if p.shape[0] == 2 else p.copy()
-        if not reachable(a, target):
+        if check and not reachable(a, target):
             raise Unreachable(f"arm {M.ARM_NAMES[a]}: pinch at {np.round(target, 3).tolist()} out of reach")
         t = self._approach(a, target, yaw, speed) if approach else 0.0
         # the cable may have moved under the approach: measure again
@@ -392,7 +396,10 @@ class World:
         if dist > GRASP_TOLERANCE:
             return GraspResult(False, t, dist, -1, "missed: no cable within the jaws")
         m, d, ids = self.model, self.data, self.ids
-        hand_p = d.mocap_pos[ids.hand[a]].copy()
+        if not approach:            # the gripper is placed there directly
+            d.mocap_pos[ids.hand[a]] = target
+            d.mocap_quat[ids.hand[a]] = _yaw_quat(yaw)
+            self.yaw[a] = yaw
         R = np.zeros(9)
         mujoco.mju_quat2Mat(R, d.mocap_quat[ids.hand[a]])
         R = R.reshape(3, 3)
@@ -401,7 +408,7 @@ class World:
             e = ids.pinch_eq[a][j]
             m.eq_obj2id[e] = ids.vert_body[v]
             # the jaws centre the grasped point: vertex offsets from the closest point
-            m.eq_data[e, 0:3] = R.T @ (P[v] - c + (hand_p - hand_p))
+            m.eq_data[e, 0:3] = R.T @ (P[v] - c)
             m.eq_data[e, 3:6] = 0.0
             d.eq_active[e] = True
         self.mode[a] = MODE_PINCH
@@ -409,7 +416,8 @@ class World:
         t += self.advance(0.05)
         return GraspResult(True, t, dist, k)
 
-    def cage(self, arm, point, speed: float = DEFAULT_SPEED, approach: bool = True) -> GraspResult:
+    def cage(self, arm, point, speed: float = DEFAULT_SPEED, approach: bool = True,
+             check: bool = True) -> GraspResult:
         """Close the cage (a loose tube, 3 mm clearance, 4 cm long, along the cable) around the
         cable at `point`. The floor slides in flush with the table under the cable and the
         walls come down from above. Misses when no cable lies within GRASP_TOLERANCE, or
@@ -424,7 +432,7 @@ class World:
         yaw = float(np.arctan2(tang[1], tang[0]))
         target = np.array([p[0], p[1], max(c[2], M.TABLE_TOP_Z + M.CABLE_RADIUS)]) \
             if p.shape[0] == 2 else p.copy()
-        if not reachable(a, target):
+        if check and not reachable(a, target):
             raise Unreachable(f"arm {M.ARM_NAMES[a]}: cage at {np.round(target, 3).tolist()} out of reach")
         t = 0.0
         if approach:
@@ -449,7 +457,7 @@ class World:
         # floor in first (flush with or below the cable), then walls down from above
         d.mocap_pos[ids.cagefloor[a]] = target
         d.mocap_quat[ids.cagefloor[a]] = q
-        top = d.mocap_pos[ids.hand[a]].copy()
+        top = d.mocap_pos[ids.hand[a]].copy() if approach else target + np.array([0, 0, APPROACH_HEIGHT])
         d.mocap_pos[ids.cage[a]] = top
         d.mocap_quat[ids.cage[a]] = q
         n = max(1, int(np.ceil(np.linalg.norm(top - target) / APPROACH_SPEED / self.model.opt.timestep)))

@@ -1,0 +1,163 @@
+"""Untangling is possible: tier-1 knots untied by cage-pinch dilations at ORACLE points.
+
+    python bench/oracle_untangle.py [--seeds 50] [--start 1000000] [--tries 3] [--margin 0.10]
+                                    [--json FILE] [--rule tail|inside|swapped] [--only SEED ...]
+
+For each seed: reset the world to (tier 1, seed), take the oracle cage and pinch points of
+the knot from ground truth (services/world/truth.py), execute a CagePinchDilation with them
+through services.motion.primitives.execute (separation: the traced cable length from the
+endpoint to the knot plus `--margin`, capped at the largest the arms can stand apart along
+that axis), re-derive the oracle from the new state, up to `--tries` times. A seed counts as
+untied when ground truth says 0 knots, all closures agreeing. Reports the share untied within
+the tries per knot type, size and placement (knots.py assigns them per seed), the median
+number of tries of the untied ones, and each try's failure evidence: grasp misses (pinch,
+cage), refusals, knot tightened (its arc got shorter), cable off the workspace.
+
+`--rule swapped` exchanges cage and pinch (the control SIM-NOTES mentions); `--rule inside`
+cages just inside the knot beyond the entry crossing (truth.oracle_points(rule="inside")).
+
+Findings so far (tier 1, seeds 1000008-1000010, primitive as of this writing): 0 of 3 untied;
+every grasp closed, but the cage loses the cable: (1) lifting a caged cable at the
+primitive's 0.4 m/s leaves it on the table (kept at 0.1-0.2 m/s, lost at 0.3-0.4 m/s), (2)
+the wrist oscillation (0.35 rad, 3 Hz) of the 4 cm cage tube throws the cable out within
+15 cm of pull even at 0.1 m/s (kept for 50 cm without it). Also 24 of the 50 seeds place the
+knot where no arm pairing reaches both points (one arm's reach only), and "middle" knots
+have >= 1.0 m tails from either end, beyond the grippers' 1.05 m maximum separation.
+One process, one core; about 10-25 s of wall time per seed.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+
+from schemas import messages as m  # noqa: E402
+from services.motion import primitives as PR  # noqa: E402
+from services.world import truth as TR  # noqa: E402
+from services.world.world import World  # noqa: E402
+
+
+def _separations(want: float):
+    """The separations to try, largest first: what is wanted, then shorter ones down to 0.2 m
+    (the primitive refuses what the arms cannot reach)."""
+    s = min(want, PR.MAX_SEPARATION)
+    out = [s]
+    while s > 0.25:
+        s -= 0.05
+        out.append(s)
+    return out
+
+
+def run_seed(world: World, seed: int, tries: int, margin: float, rule: str = "tail") -> dict:
+    t0 = time.perf_counter()
+    info = world.reset(1, seed)
+    spec = info.knots[0]
+    rec = {"seed": seed, "type": spec.type, "size": spec.size, "diameter": round(spec.diameter, 3),
+           "placement": spec.placement, "tries": [], "untied": False, "reset_wall_s": 0.0}
+    rec["reset_wall_s"] = round(time.perf_counter() - t0, 2)
+    orule = "inside" if rule == "inside" else "tail"
+    tr = TR.analyse(world.cable_points(), rule=orule)
+    rec["knots0"] = tr.knots
+    for k in range(tries):
+        if tr.untangled:
+            break
+        ki = next((x for x in tr.knot_list if x.oracle is not None), None)
+        if ki is None:
+            rec["tries"].append({"result": "no oracle", "knots": tr.knots, "agreed": tr.knots_agreed})
+            break
+        o = ki.oracle
+        arc_len = ki.arc[1] - ki.arc[0]
+        cage, pinch = (o.pinch, o.cage) if rule == "swapped" else (o.cage, o.pinch)
+        want = o.tail_length_m + margin
+        res, sep = None, None
+        tw = time.perf_counter()
+        for sep in _separations(want):
+            cmd = m.CagePinchDilation(id=f"{seed}-{k}", cage=tuple(map(float, cage)),
+                                      pinch=tuple(map(float, pinch)), separation_m=float(sep))
+            res = PR.execute(world, cmd)
+            if not (res.status == "error" and "stand" in res.reason):
+                break
+        world.settle(max_time=1.0)
+        after = TR.analyse(world.cable_points(), rule=orule)
+        t = {"endpoint": o.endpoint, "tail_m": round(o.tail_length_m, 3), "want_m": round(want, 3),
+             "sep_m": round(sep, 3), "status": res.status, "reason": res.reason,
+             "grasped": res.grasped, "robot_s": res.robot_time_s,
+             "wall_s": round(time.perf_counter() - tw, 2), "entry_under": o.entry_under,
+             "cage_clear": round(o.cage_clearance, 4), "pinch_clear": round(o.pinch_clearance, 4),
+             "arc_before": arc_len, "knots": after.knots, "agreed": after.knots_agreed,
+             "outside": round(after.outside_workspace, 3)}
+        if after.knot_list:
+            t["arc_after"] = after.knot_list[0].arc[1] - after.knot_list[0].arc[0]
+        rec["tries"].append(t)
+        tr = after
+    rec["untied"] = bool(tr.untangled)
+    rec["n_tries"] = len(rec["tries"])
+    rec["wall_s"] = round(time.perf_counter() - t0, 2)
+    return rec
+
+
+def table(recs: list[dict]) -> str:
+    groups = defaultdict(list)
+    for r in recs:
+        groups[(r["type"], r["size"], r["placement"])].append(r)
+        groups[(r["type"], r["size"], "*")].append(r)
+        groups[(r["type"], "*", "*")].append(r)
+        groups[("*", "*", "*")].append(r)
+    lines = [f"{'type':9} {'size':6} {'place':7} {'n':>3} {'untied':>7} {'share':>6} {'med tries':>9} "
+             f"{'miss p/c':>8} {'refused':>7} {'tighter':>7} {'wall s':>7}"]
+    for key in sorted(groups, key=lambda k: tuple("~" if x == "*" else x for x in k)):
+        g = groups[key]
+        u = [r for r in g if r["untied"]]
+        tries = [t for r in g for t in r["tries"] if "grasped" in t]
+        miss_p = sum(1 for t in tries if len(t["grasped"]) > 0 and not t["grasped"][0])
+        miss_c = sum(1 for t in tries if len(t["grasped"]) > 1 and not t["grasped"][1])
+        refused = sum(1 for r in g for t in r["tries"] if t.get("status") == "error")
+        tighter = sum(1 for t in tries if t.get("arc_after") is not None and t["arc_after"] < t["arc_before"])
+        med = statistics.median([r["n_tries"] for r in u]) if u else float("nan")
+        wall = statistics.median([r["wall_s"] for r in g])
+        lines.append(f"{key[0]:9} {key[1]:6} {key[2]:7} {len(g):3d} {len(u):7d} {len(u) / len(g):6.0%} "
+                     f"{med:9.1f} {miss_p:>3d}/{miss_c:<4d} {refused:7d} {tighter:7d} {wall:7.1f}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", type=int, default=50)
+    ap.add_argument("--start", type=int, default=1_000_000)
+    ap.add_argument("--tries", type=int, default=3)
+    ap.add_argument("--margin", type=float, default=0.10, help="m of pull beyond the traced tail length")
+    ap.add_argument("--rule", choices=["tail", "inside", "swapped"], default="tail")
+    ap.add_argument("--json", type=Path, help="write every seed's record here (JSON lines)")
+    ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--only", type=int, nargs="*", help="these seeds instead of --start/--seeds")
+    a = ap.parse_args(argv)
+    world = World()
+    recs = []
+    fh = a.json.open("w") if a.json else None
+    seeds = a.only or range(a.start, a.start + a.seeds)
+    for seed in seeds:
+        r = run_seed(world, seed, a.tries, a.margin, a.rule)
+        recs.append(r)
+        if fh:
+            fh.write(json.dumps(r) + "\n")
+            fh.flush()
+        if not a.quiet:
+            tries = "; ".join(f"e{t.get('endpoint')} tail {t.get('tail_m')} sep {t.get('sep_m')} "
+                              f"g{t.get('grasped')} -> {t.get('knots')}{'' if t.get('agreed', True) else '?'}"
+                              f"{' ' + t['reason'] if t.get('reason') else ''}" for t in r["tries"])
+            print(f"{seed} {r['type']:8} {r['size']:5} {r['placement']:6} "
+                  f"{'UNTIED' if r['untied'] else 'knot  '} {r['wall_s']:5.1f}s | {tries}", flush=True)
+    print(table(recs))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,117 @@
+"""The endpoint and knot detector: a CenterNet-style network on one RGB-D frame.
+
+Input: two channels at full resolution, the grey image and the height above the table from
+depth. Output at stride 4: a centre heatmap per class (endpoint, knot), the box size, and the
+sub-pixel offset of the centre. Peaks of the heatmap are boxes; their raw scores are mapped
+through a calibration (fitted on held-out data by training) so that a score means the
+measured probability that the box is true, and the paper's 99% threshold means something.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+import torch.nn.functional as F
+
+from services.nets import UNetLite
+
+CLASSES = ("endpoint", "knot")
+STRIDE = 4
+WEIGHTS = Path(__file__).resolve().parent / "weights" / "detector.pt"
+
+
+@dataclass
+class DetectorConfig:
+    widths: tuple[int, ...] = (24, 48, 96)
+    stem_ch: int = 12
+    dec_ch: int = 24
+    max_boxes: int = 20
+
+
+def frame_input(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """2 x H x W float32: grey in about [-1, 3], height above the table in 5 cm units."""
+    grey = rgb.astype(np.float32).mean(axis=2) / 255.0
+    grey = (grey - 0.25) / 0.25
+    valid = depth > 0
+    table = float(np.median(depth[valid])) if valid.any() else 0.0
+    height = np.where(valid, (table - depth) / 0.05, 0.0).astype(np.float32)
+    return np.stack([grey, np.clip(height, -1.0, 4.0)]).astype(np.float32)
+
+
+class CenterNetLite(nn.Module):
+    def __init__(self, cfg: DetectorConfig | None = None):
+        super().__init__()
+        self.cfg = cfg or DetectorConfig()
+        self.body = UNetLite(2, self.cfg.widths, out_stride=STRIDE, dec_ch=self.cfg.dec_ch, stem_ch=self.cfg.stem_ch)
+        c = self.body.out_channels
+        self.heat = nn.Conv2d(c, len(CLASSES), 1)
+        self.size = nn.Conv2d(c, 2, 1)  # log box width, height in pixels
+        self.offset = nn.Conv2d(c, 2, 1)
+        nn.init.constant_(self.heat.bias, -2.19)  # prior 0.1, CenterNet's start
+
+    def forward(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        f = self.body(x)
+        return {"heat": self.heat(f), "size": self.size(f), "offset": self.offset(f)}
+
+
+@dataclass
+class Calibration:
+    """Raw peak score -> probability the box is true: isotonic steps fitted on held-out data,
+    per class. Identity until fitted."""
+
+    knots: dict[str, list[tuple[float, float]]] = field(default_factory=dict)  # class -> [(raw, p)]
+
+    def __call__(self, cls: str, raw: np.ndarray) -> np.ndarray:
+        pts = self.knots.get(cls)
+        if not pts:
+            return raw
+        xs, ys = np.array(pts, float).T
+        return np.interp(raw, xs, ys)
+
+
+def decode(out: dict[str, torch.Tensor], calib: Calibration, threshold: float, max_boxes: int = 20
+           ) -> list[tuple[str, tuple[float, float, float, float], float]]:
+    """Peaks (3x3 local maxima) of the heatmaps of one frame as (class, box, score)."""
+    heat = torch.sigmoid(out["heat"][0])
+    peaks = (heat == F.max_pool2d(heat[None], 3, 1, 1)[0]) & (heat > 0.01)
+    size = out["size"][0].exp()
+    off = out["offset"][0]
+    boxes = []
+    for ci, cls in enumerate(CLASSES):
+        ys, xs = torch.nonzero(peaks[ci], as_tuple=True)
+        if len(xs) == 0:
+            continue
+        raw = heat[ci, ys, xs].numpy()
+        score = calib(cls, raw)
+        for k in np.argsort(-score)[:max_boxes]:
+            if score[k] < threshold:
+                break
+            y, x = int(ys[k]), int(xs[k])
+            cu = (x + float(off[0, y, x]) + 0.5) * STRIDE - 0.5
+            cv = (y + float(off[1, y, x]) + 0.5) * STRIDE - 0.5
+            w, h = float(size[0, y, x]), float(size[1, y, x])
+            boxes.append((cls, (cu - w / 2, cv - h / 2, cu + w / 2, cv + h / 2), float(score[k])))
+    return boxes
+
+
+def save(model: CenterNetLite, calib: Calibration, path: Path, meta: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"config": model.cfg.__dict__, "state_dict": model.state_dict(),
+                "calibration": calib.knots, "meta": json.dumps(meta)}, path)
+
+
+def load(path: Path = WEIGHTS) -> tuple[CenterNetLite, Calibration, dict]:
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no detector weights (train them with `sgtm train detection`)")
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    cfg = DetectorConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in ck["config"].items()})
+    model = CenterNetLite(cfg)
+    model.load_state_dict(ck["state_dict"])
+    model.eval()
+    calib = Calibration({k: [tuple(p) for p in v] for k, v in ck["calibration"].items()})
+    return model, calib, json.loads(ck.get("meta", "{}"))

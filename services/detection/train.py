@@ -1,0 +1,317 @@
+"""`sgtm train detection --data DIR [--val DIR]`: train the endpoint and knot detector on
+frames from `sgtm datagen`, calibrate its scores on held-out frames, save the weights the
+detection service loads.
+
+Augmentations as in the paper: flip, rotation, scale, shear, brightness, contrast,
+saturation. Training runs on random crops (the network is fully convolutional) so that a CPU
+manages it; evaluation and calibration run on whole frames.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from services.detection import model as D
+from services.nets import set_threads
+
+MATCH_PX = 10.0  # an endpoint box is right when its centre is this close (at 640 px width)
+MATCH_IOU = 0.5  # a knot box is right at this IoU
+
+
+# --- data -----------------------------------------------------------------------------------
+
+
+def load_split(folder: str) -> list[dict]:
+    root = Path(folder)
+    if not (root / "labels.jsonl").exists():
+        raise FileNotFoundError(f"{root}: no labels.jsonl (make data with `sgtm datagen`)")
+    out = []
+    for line in open(root / "labels.jsonl"):
+        s = json.loads(line)
+        s["_root"] = str(root)
+        out.append(s)
+    return out
+
+
+def read_frame(s: dict) -> tuple[np.ndarray, np.ndarray]:
+    rgb = cv2.cvtColor(cv2.imread(str(Path(s["_root"]) / s["image"]), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    depth = cv2.imread(str(Path(s["_root"]) / s["depth"]), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000.0
+    return rgb, depth
+
+
+def targets_of(s: dict) -> list[tuple[int, tuple[float, float, float, float]]]:
+    """(class index, box) of a frame's labels: visible endpoints and knots."""
+    t = [(0, tuple(e["box"])) for e in s["endpoints"] if e["visible"]]
+    return t + [(1, tuple(k["box"])) for k in s["knots"]]
+
+
+def augment(rgb, depth, boxes, rng: np.random.Generator, size: tuple[int, int]):
+    """Random affine (flip, rotation, scale, shear) into a `size` crop, and photometric jitter."""
+    h, w = depth.shape
+    ch, cw = size
+    ang = rng.uniform(-180, 180) if rng.random() < 0.5 else rng.uniform(-15, 15)
+    sc = rng.uniform(0.8, 1.25)
+    sh = rng.uniform(-0.15, 0.15)
+    # centre the crop on a random object half of the time, else anywhere
+    if boxes and rng.random() < 0.7:
+        b = boxes[int(rng.integers(len(boxes)))][1]
+        cx, cy = (b[0] + b[2]) / 2 + rng.uniform(-60, 60), (b[1] + b[3]) / 2 + rng.uniform(-60, 60)
+    else:
+        cx, cy = rng.uniform(0, w), rng.uniform(0, h)
+    A = cv2.getRotationMatrix2D((cx, cy), ang, sc)
+    A = np.vstack([A, [0, 0, 1]])
+    S = np.array([[1, sh, -sh * cy], [0, 1, 0], [0, 0, 1]])
+    T = np.array([[1, 0, cw / 2 - cx], [0, 1, ch / 2 - cy], [0, 0, 1]])
+    M = T @ S @ A
+    if rng.random() < 0.5:
+        M = np.array([[-1, 0, cw - 1], [0, 1, 0], [0, 0, 1]]) @ M
+    if rng.random() < 0.5:
+        M = np.array([[1, 0, 0], [0, -1, ch - 1], [0, 0, 1]]) @ M
+    border = tuple(int(x) for x in np.median(rgb.reshape(-1, 3), 0))
+    rgb2 = cv2.warpAffine(rgb, M[:2], (cw, ch), flags=cv2.INTER_LINEAR, borderValue=border)
+    dep2 = cv2.warpAffine(depth, M[:2], (cw, ch), flags=cv2.INTER_NEAREST, borderValue=float(np.median(depth)))
+    # photometric: brightness, contrast, saturation
+    f = rgb2.astype(np.float32)
+    grey = f.mean(2, keepdims=True)
+    f = grey + (f - grey) * rng.uniform(0.5, 1.5)
+    f = (f - f.mean()) * rng.uniform(0.7, 1.3) + f.mean() + rng.uniform(-25, 25)
+    rgb2 = np.clip(f, 0, 255).astype(np.uint8)
+    out = []
+    for cls, (x0, y0, x1, y1) in boxes:
+        if cls == 0:  # endpoints keep their fixed box size around the moved centre
+            c = M @ np.array([(x0 + x1) / 2, (y0 + y1) / 2, 1.0])
+            hw = (x1 - x0) / 2
+            nb = (c[0] - hw, c[1] - hw, c[0] + hw, c[1] + hw)
+        else:
+            corners = np.array([[x0, y0, 1], [x1, y0, 1], [x0, y1, 1], [x1, y1, 1]], float) @ M.T
+            # a rotated box's axis-aligned hull overstates it: shrink toward the rotated size
+            lo, hi = corners[:, :2].min(0), corners[:, :2].max(0)
+            c = (lo + hi) / 2
+            half = (hi - lo) / 2 / (abs(math.cos(math.radians(ang))) + abs(math.sin(math.radians(ang)))) ** 0.5
+            nb = (c[0] - half[0], c[1] - half[1], c[0] + half[0], c[1] + half[1])
+        cu, cv_ = (nb[0] + nb[2]) / 2, (nb[1] + nb[3]) / 2
+        if 0 <= cu < cw and 0 <= cv_ < ch:
+            out.append((cls, nb))
+    return rgb2, dep2, out
+
+
+def heat_targets(boxes, h: int, w: int) -> dict[str, np.ndarray]:
+    """CenterNet targets at stride 4: Gaussian peaks, sizes and offsets at the centres."""
+    H, W = h // D.STRIDE, w // D.STRIDE
+    heat = np.zeros((len(D.CLASSES), H, W), np.float32)
+    size = np.zeros((2, H, W), np.float32)
+    off = np.zeros((2, H, W), np.float32)
+    mask = np.zeros((H, W), np.float32)
+    ys, xs = np.mgrid[0:H, 0:W]
+    for cls, (x0, y0, x1, y1) in boxes:
+        bw, bh = max(x1 - x0, 2.0), max(y1 - y0, 2.0)
+        cu, cv_ = ((x0 + x1) / 2 + 0.5) / D.STRIDE - 0.5, ((y0 + y1) / 2 + 0.5) / D.STRIDE - 0.5
+        iu, iv = int(round(cu)), int(round(cv_))
+        if not (0 <= iu < W and 0 <= iv < H):
+            continue
+        sigma = max(0.8, min(bw, bh) / D.STRIDE / 6)
+        g = np.exp(-((xs - iu) ** 2 + (ys - iv) ** 2) / (2 * sigma**2))
+        heat[cls] = np.maximum(heat[cls], g)
+        size[:, iv, iu] = np.log([bw, bh])
+        off[:, iv, iu] = (cu - iu, cv_ - iv)
+        mask[iv, iu] = 1.0
+    return {"heat": heat, "size": size, "offset": off, "mask": mask}
+
+
+def focal_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    p = torch.sigmoid(logits).clamp(1e-4, 1 - 1e-4)
+    pos = target.eq(1).float()
+    neg = 1 - pos
+    pl = -torch.log(p) * (1 - p) ** 2 * pos
+    nl = -torch.log(1 - p) * p**2 * (1 - target) ** 4 * neg
+    return (pl.sum() + nl.sum()) / pos.sum().clamp(min=1)
+
+
+def batch_loss(model, batch) -> torch.Tensor:
+    x, tg = batch
+    out = model(x)
+    m = tg["mask"].unsqueeze(1)
+    l_heat = focal_loss(out["heat"], tg["heat"])
+    l_size = (F.l1_loss(out["size"], tg["size"], reduction="none") * m).sum() / m.sum().clamp(min=1)
+    l_off = (F.l1_loss(out["offset"], tg["offset"], reduction="none") * m).sum() / m.sum().clamp(min=1)
+    return l_heat + 0.1 * l_size + l_off
+
+
+def make_batch(samples, rng, crop: tuple[int, int]):
+    xs, tgs = [], []
+    for s in samples:
+        rgb, depth = read_frame(s)
+        rgb, depth, boxes = augment(rgb, depth, targets_of(s), rng, crop)
+        xs.append(D.frame_input(rgb, depth))
+        tgs.append(heat_targets(boxes, *crop))
+    x = torch.from_numpy(np.stack(xs))
+    tg = {k: torch.from_numpy(np.stack([t[k] for t in tgs])) for k in tgs[0]}
+    return x, tg
+
+
+# --- evaluation and calibration -------------------------------------------------------------
+
+
+def iou(a, b) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / u if u > 0 else 0.0
+
+
+def match(pred, truth, cls: str, width: int) -> tuple[list[bool], int]:
+    """Greedy matching of predictions (best first) to the frame's true boxes of one class.
+    Returns whether each prediction is true, and how many true boxes were found."""
+    tb = [b for c, b in truth if D.CLASSES[c] == cls]
+    used = [False] * len(tb)
+    flags = []
+    for _, box, _ in sorted([p for p in pred if p[0] == cls], key=lambda p: -p[2]):
+        best, bi = -1.0, -1
+        for i, t in enumerate(tb):
+            if used[i]:
+                continue
+            if cls == "endpoint":
+                d = math.dist(((box[0] + box[2]) / 2, (box[1] + box[3]) / 2), ((t[0] + t[2]) / 2, (t[1] + t[3]) / 2))
+                q = 1.0 - d / (MATCH_PX * width / 640) if d <= MATCH_PX * width / 640 else -1.0
+            else:
+                q = iou(box, t) if iou(box, t) >= MATCH_IOU else -1.0
+            if q > best:
+                best, bi = q, i
+        if bi >= 0:
+            used[bi] = True
+        flags.append(bi >= 0)
+    return flags, sum(used)
+
+
+def isotonic(raw: np.ndarray, y: np.ndarray) -> list[tuple[float, float]]:
+    """Pool-adjacent-violators fit of P(true | raw score), as (raw, p) knots for np.interp."""
+    order = np.argsort(raw)
+    r, t = raw[order], y[order].astype(float)
+    blocks = [[t[i], 1.0, r[i], r[i]] for i in range(len(r))]  # sum, count, lo, hi
+    merged: list[list[float]] = []
+    for b in blocks:
+        merged.append(b)
+        while len(merged) > 1 and merged[-2][0] / merged[-2][1] > merged[-1][0] / merged[-1][1]:
+            s, c, lo, _ = merged.pop(-2)
+            merged[-1] = [merged[-1][0] + s, merged[-1][1] + c, lo, merged[-1][3]]
+    pts = []
+    for s, c, lo, hi in merged:
+        pts += [(float(lo), s / c), (float(hi), s / c)]
+    return [(0.0, 0.0)] + pts + [(1.0, pts[-1][1])] if pts else []
+
+
+@torch.inference_mode()
+def predict_raw(model, samples) -> list[list]:
+    identity = D.Calibration()
+    out = []
+    for s in samples:
+        rgb, depth = read_frame(s)
+        o = model(torch.from_numpy(D.frame_input(rgb, depth))[None])
+        out.append(D.decode(o, identity, threshold=0.02, max_boxes=30))
+    return out
+
+
+def evaluate(preds, samples, threshold: float) -> dict:
+    res = {}
+    for cls in D.CLASSES:
+        tp = fp = found = total = 0
+        for pred, s in zip(preds, samples):
+            keep = [p for p in pred if p[2] >= threshold]
+            flags, f = match(keep, targets_of(s), cls, s["width"])
+            tp += sum(flags)
+            fp += len(flags) - sum(flags)
+            found += f
+            total += sum(1 for c, _ in targets_of(s) if D.CLASSES[c] == cls)
+        res[cls] = {"precision": tp / max(1, tp + fp), "recall": found / max(1, total), "tp": tp, "fp": fp, "truth": total}
+    return res
+
+
+def calibrate(model, val) -> tuple[D.Calibration, dict]:
+    preds = predict_raw(model, val)
+    calib = D.Calibration()
+    for cls in D.CLASSES:
+        raw, y = [], []
+        for pred, s in zip(preds, val):
+            flags, _ = match(pred, targets_of(s), cls, s["width"])
+            ps = sorted([p for p in pred if p[0] == cls], key=lambda p: -p[2])
+            raw += [p[2] for p in ps]
+            y += flags
+        if raw:
+            calib.knots[cls] = isotonic(np.array(raw), np.array(y))
+    cal_preds = [[(c, b, float(calib(c, np.array([r]))[0])) for c, b, r in p] for p in preds]
+    return calib, evaluate(cal_preds, val, 0.99)
+
+
+# --- training -------------------------------------------------------------------------------
+
+
+def train(data: str, val: str | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
+          threads: int, log=print) -> dict:
+    set_threads(threads)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    train_s = load_split(data)
+    val_s = load_split(val) if val else []
+    if not val_s:  # hold out every tenth world seed
+        val_s = [s for s in train_s if s["seed"] % 10 == 9]
+        train_s = [s for s in train_s if s["seed"] % 10 != 9]
+    model = D.CenterNetLite()
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
+    warm = max(1, steps // 20)
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: min(1.0, (k + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(k, steps) / steps)))
+    t0 = time.time()
+    from tqdm import tqdm
+
+    bar = tqdm(range(steps), desc="train detection", unit="step", file=sys.stderr)
+    ema = None
+    for step in bar:
+        idx = rng.integers(0, len(train_s), batch)
+        b = make_batch([train_s[i] for i in idx], rng, (crop, crop))
+        model.train()
+        loss = batch_loss(model, b)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
+        bar.set_postfix(loss=f"{ema:.3f}")
+    model.eval()
+    calib, at99 = calibrate(model, val_s)
+    meta = {"train_frames": len(train_s), "val_frames": len(val_s), "steps": steps, "batch": batch, "crop": crop,
+            "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val}
+    D.save(model, calib, out, meta)
+    log(json.dumps(meta, indent=2))
+    return meta
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="training frames (sgtm datagen folder)")
+    p.add_argument("--val", default=None, help="held-out frames for calibration (default: every tenth seed of --data)")
+    p.add_argument("--out", default=str(D.WEIGHTS), help="where to write the weights")
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--crop", type=int, default=256)
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads)
+    except FileNotFoundError as e:
+        print(f"sgtm train detection: {e}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,88 @@
+"""Network backbones shared by the perception services (library, plain torch).
+
+A small residual encoder with a light top-down decoder (an FPN-like U-Net), chosen to run a
+640x480 frame in tens of milliseconds on one CPU thread. Detection reads its output at
+stride 4; the cage-pinch FCN at stride 1 on a knot crop.
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+from torch import nn
+import torch.nn.functional as F
+
+
+def set_threads(n: int | None = None) -> int:
+    """One torch thread per service by default: two busy torch processes on 2 cores with
+    2 threads each slow each other many times over (SIM-NOTES). $SGTM_TORCH_THREADS overrides."""
+    n = n or int(os.environ.get("SGTM_TORCH_THREADS", "1"))
+    torch.set_num_threads(n)
+    return n
+
+
+class ConvBN(nn.Sequential):
+    def __init__(self, cin: int, cout: int, k: int = 3, stride: int = 1):
+        super().__init__(nn.Conv2d(cin, cout, k, stride, k // 2, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class ResBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, stride: int = 1):
+        super().__init__()
+        self.a = ConvBN(cin, cout, 3, stride)
+        self.b = nn.Sequential(nn.Conv2d(cout, cout, 3, 1, 1, bias=False), nn.BatchNorm2d(cout))
+        self.skip = (nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+                     if stride != 1 or cin != cout else nn.Identity())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(self.b(self.a(x)) + self.skip(x))
+
+
+class UNetLite(nn.Module):
+    """An optional stem convolution (stride 2), then residual stages that each halve the
+    resolution, then a decoder that adds each stage's lateral back up to `out_stride`
+    (1 = the input resolution, with one more refinement at full size)."""
+
+    def __init__(self, in_ch: int, widths: tuple[int, ...] = (16, 32, 64, 96), out_stride: int = 4,
+                 dec_ch: int = 32, stem_ch: int = 0):
+        super().__init__()
+        self.out_stride = out_stride
+        self.stem = ConvBN(in_ch, stem_ch, 3, 2) if stem_ch else None
+        c, stride = (stem_ch, 2) if stem_ch else (in_ch, 1)
+        self.stages = nn.ModuleList()
+        self.strides = []
+        for w in widths:
+            self.stages.append(nn.Sequential(ResBlock(c, w, 2), ResBlock(w, w)))
+            stride *= 2
+            self.strides.append(stride)
+            c = w
+        if out_stride > 1 and out_stride not in self.strides:
+            raise ValueError(f"out_stride {out_stride} is not one of the stage strides {self.strides}")
+        self.lateral = nn.ModuleList(nn.Conv2d(w, dec_ch, 1) for w in widths)
+        self.smooth = ConvBN(dec_ch, dec_ch)
+        self.full_res = None
+        if out_stride == 1:  # one more step up to the input resolution
+            self.full_res = nn.Sequential(ConvBN(dec_ch + in_ch, dec_ch), ConvBN(dec_ch, dec_ch))
+        self.out_channels = dec_ch
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.stem(x) if self.stem is not None else x
+        feats = []
+        for st in self.stages:
+            h = st(h)
+            feats.append(h)
+        # top-down: deepest first, upsample and add the lateral of each shallower stage
+        last = self.strides.index(self.out_stride) if self.out_stride > 1 else 0
+        y = self.lateral[-1](feats[-1])
+        for i in range(len(feats) - 2, last - 1, -1):
+            y = F.interpolate(y, size=feats[i].shape[-2:], mode="nearest") + self.lateral[i](feats[i])
+        y = self.smooth(y)
+        if self.full_res is not None:
+            y = F.interpolate(y, size=x.shape[-2:], mode="bilinear", align_corners=False)
+            y = self.full_res(torch.cat([y, x], 1))
+        return y
+
+
+def param_count(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

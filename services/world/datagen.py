@@ -1,0 +1,206 @@
+"""`sgtm datagen --n N --seed S --out DIR`: labelled frames of the simulated world.
+
+Each world seed gives a chain of states: the initial state of its tier, then the states after
+a few random primitives (aimed with the ground truth's oracle points plus noise, so they look
+like the states met during untangling). Each state is rendered with its own lighting and noise
+and labelled from the ground truth:
+
+    DIR/images/000000.png        RGB
+    DIR/depth/000000.png         depth in mm, uint16
+    DIR/annotations.json         COCO: endpoint and knot boxes
+    DIR/labels.jsonl             per frame: endpoints (pixel, visible), knots (box, kind, cage
+                                 and pinch pixels and points, endpoint it is adjacent to, tail
+                                 length), the ordered centre-line pixels with the over/under of
+                                 each crossing, the cable's centre line (m, so labels can be
+                                 derived again), the camera, tier, seed, state
+    DIR/meta.json                how it was made
+
+World seeds are S, S+1, ... and must stay below 1,000,000 (seeds from 1,000,000 up are kept
+for evaluation). The same arguments give the same data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+TRAIN_SEED_LIMIT = 1_000_000
+ENDPOINT_BOX_PX = 20.0  # endpoint boxes at 640 px width (scaled with the frame)
+STATES_PER_SEED = 3  # the initial state and two after random primitives
+RENDERS_PER_STATE = 2  # frames of each state, under other lighting and noise
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    raise TypeError(type(o))
+
+
+def random_primitive(world, truth, rng: np.random.Generator):
+    """A plausible primitive for the state: aimed at the oracle points (noised) or the ends."""
+    from schemas import messages as m
+
+    P = world.cable_points()
+    knots = [k for k in truth.knot_list if k.oracle is not None]
+    r = rng.random()
+    noise = lambda s: tuple(float(x) for x in (np.asarray(s) + np.r_[rng.normal(0, 0.003, 2), 0.0]))  # noqa: E731
+    if knots and r < 0.55:
+        k = knots[int(rng.integers(len(knots)))]
+        if rng.random() < 0.5:
+            return m.CagePinchDilation(id="gen", cage=noise(k.oracle.cage), pinch=noise(k.oracle.pinch),
+                                       separation_m=float(rng.uniform(0.15, 0.6)))
+        return m.PartialCagePinchDilation(id="gen", cage=noise(k.oracle.cage), pinch=noise(k.oracle.pinch))
+    if r < 0.8:
+        a, b = P[int(rng.integers(3, 10))], P[-int(rng.integers(4, 11))]
+        left, right = (a, b) if a[0] <= b[0] else (b, a)
+        return m.ReidemeisterMove(id="gen", left_grasp=noise(left), right_grasp=noise(right),
+                                  lift_m=float(rng.uniform(0.15, 0.4)), spread_m=float(rng.uniform(0.5, 0.95)))
+    g = P[int(rng.integers(0, len(P)))]
+    return m.Exposure(id="gen", grasp=noise(g), target=(float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-0.05, 0.2)), 0.0))
+
+
+def label(world, cam) -> tuple[dict, object]:
+    """Everything a frame's labels need, from the ground truth of the world's state."""
+    from services.world import truth as T
+
+    P = world.cable_points()
+    tr = T.analyse(P)
+    size = (cam.width, cam.height)
+    gt = T.ground_truth(P, project=cam.project, image_size=size, truth=tr)
+    cl = T.centerline_labels(P, cam.project, size)
+    s = cam.width / 640.0
+    eps = []
+    for px, vis in zip(gt.endpoints_px, gt.endpoints_visible):
+        h = ENDPOINT_BOX_PX * s / 2
+        eps.append({"px": list(px), "visible": bool(vis), "box": [px[0] - h, px[1] - h, px[0] + h, px[1] + h]})
+    knots = []
+    for ki, kt in zip(tr.knot_list, gt.knot_list):
+        knots.append({"box": list(kt.box_px), "kind": kt.kind, "cage_px": list(kt.cage_px), "pinch_px": list(kt.pinch_px),
+                      "cage": list(kt.cage), "pinch": list(kt.pinch), "endpoint": ki.endpoint,
+                      "adjacent": list(ki.adjacent), "tail_length_m": ki.tail_length_m,
+                      "oracle": ki.oracle is not None})
+    return {"knots": knots, "endpoints": eps, "n_knots": gt.knots, "knots_agreed": gt.knots_agreed,
+            "outside_workspace": gt.outside_workspace,
+            "centerline": np.round(cl["pixels"], 2).tolist(), "centerline_visible": cl["visible"].tolist(),
+            "crossings": cl["crossings"]}, tr
+
+
+def make_chain(args: tuple[int, int, int, int, int]) -> list[dict]:
+    """All frames of one world seed: (tier, seed, states, width, height) -> samples."""
+    import cv2
+
+    from services.motion.primitives import execute
+    from services.world.camera import Camera
+    from services.world.world import World
+
+    tier, seed, states, renders, width, height = args
+    world = World()
+    cam = Camera(world, width, height)
+    rng = np.random.default_rng([seed, 7])
+    world.reset(tier, seed)
+    out = []
+    after = "initial"
+    for k in range(states):
+        lab, tr = label(world, cam)
+        for _ in range(renders):  # the same state under other lighting, shade and noise
+            render_seed = int(rng.integers(1 << 31))
+            f = cam.render(seed=render_seed)
+            _, png = cv2.imencode(".png", cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR))
+            _, dpng = cv2.imencode(".png", np.clip(f.depth * 1000.0, 0, 65535).astype(np.uint16))
+            out.append({"tier": tier, "seed": seed, "state": k, "after": after, "render_seed": render_seed,
+                        "rgb_png": png.tobytes(), "depth_png": dpng.tobytes(), "intrinsics": list(f.intrinsics),
+                        "camera_pose": np.asarray(f.world_from_camera).tolist(),
+                        "cable": np.round(world.cable_points(), 6).tolist(), **lab})
+        if k + 1 < states:
+            cmd = random_primitive(world, tr, rng)
+            res = execute(world, cmd)
+            after = f"{cmd.__struct_config__.tag}:{res.status}"
+    cam.close()
+    return out
+
+
+def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, height: int = 480,
+             states_per_seed: int = STATES_PER_SEED, renders_per_state: int = RENDERS_PER_STATE,
+             allow_eval_seeds: bool = False, progress: bool = True) -> dict:
+    n_chains = -(-n // (states_per_seed * renders_per_state))
+    if seed < 0:
+        raise ValueError("--seed must be >= 0")
+    if not allow_eval_seeds and seed + n_chains > TRAIN_SEED_LIMIT:
+        raise ValueError(f"training data uses world seeds below {TRAIN_SEED_LIMIT:,}: seeds {seed}..{seed + n_chains - 1} "
+                         f"cross it (seeds from {TRAIN_SEED_LIMIT:,} up are for evaluation)")
+    root = Path(out)
+    (root / "images").mkdir(parents=True, exist_ok=True)
+    (root / "depth").mkdir(exist_ok=True)
+    tasks = [((i % 3) + 1, seed + i, states_per_seed, renders_per_state, width, height) for i in range(n_chains)]
+    coco = {"images": [], "annotations": [], "categories": [{"id": 1, "name": "endpoint"}, {"id": 2, "name": "knot"}]}
+    t0 = time.time()
+    written = 0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n, unit="frame", desc="datagen", file=sys.stderr)
+    with open(root / "labels.jsonl", "w") as lf:
+        ctx = mp.get_context("spawn")  # never fork: a forked MuJoCo/GL or Zenoh state hangs
+        pool = ctx.Pool(jobs) if jobs > 1 else None
+        results = pool.imap(make_chain, tasks) if pool else map(make_chain, tasks)
+        try:
+            for chain in results:
+                for s in chain:
+                    if written >= n:
+                        break
+                    name = f"{written:06d}.png"
+                    (root / "images" / name).write_bytes(s.pop("rgb_png"))
+                    (root / "depth" / name).write_bytes(s.pop("depth_png"))
+                    s |= {"id": written, "image": f"images/{name}", "depth": f"depth/{name}", "width": width, "height": height}
+                    lf.write(json.dumps(s, default=_jsonable) + "\n")
+                    coco["images"].append({"id": written, "file_name": f"images/{name}", "width": width, "height": height})
+                    boxes = [(1, e["box"]) for e in s["endpoints"] if e["visible"]] + [(2, k["box"]) for k in s["knots"]]
+                    for cat, (x0, y0, x1, y1) in boxes:
+                        coco["annotations"].append({"id": len(coco["annotations"]) + 1, "image_id": written,
+                                                    "category_id": cat, "bbox": [x0, y0, x1 - x0, y1 - y0],
+                                                    "area": (x1 - x0) * (y1 - y0), "iscrowd": 0})
+                    written += 1
+                    if bar:
+                        bar.update(1)
+        finally:
+            if pool:
+                pool.terminate()
+            if bar:
+                bar.close()
+    (root / "annotations.json").write_text(json.dumps(coco))
+    meta = {"n": written, "seed": seed, "seeds": [seed, seed + n_chains - 1], "states_per_seed": states_per_seed, "renders_per_state": renders_per_state,
+            "width": width, "height": height, "seconds": round(time.time() - t0, 1)}
+    (root / "meta.json").write_text(json.dumps(meta, indent=2))
+    return meta
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("datagen", help="render labelled frames of the simulated world (training data)")
+    p.add_argument("--n", type=int, required=True, help="number of frames")
+    p.add_argument("--seed", type=int, required=True, help="first world seed (all seeds stay below 1,000,000)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes (spawned)")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--states-per-seed", type=int, default=STATES_PER_SEED)
+    p.add_argument("--renders-per-state", type=int, default=RENDERS_PER_STATE)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        meta = generate(args.n, args.seed, args.out, args.jobs, args.width, args.height, args.states_per_seed,
+                        args.renders_per_state)
+    except ValueError as e:
+        print(f"sgtm datagen: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(meta))
+    return 0

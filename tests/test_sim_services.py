@@ -1,0 +1,95 @@
+"""The sim motion and sensing services as real processes on a real bus, with real physics."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import schemas as s
+from services.bus import Bus
+from tests.conftest import PY, spawn, stop, wait_services, wait_until
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    from tests.conftest import free_port, wait_router
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    procs = [spawn([PY, "-m", "orchestrator.cli", "bus", "--bus", endpoint])]
+    wait_router(endpoint)
+    procs.append(spawn([PY, "-m", "services.motion", "--cell", "sim", "--tier", "1", "--seed", "1000000"], endpoint=endpoint))
+    procs.append(spawn([PY, "-m", "services.sensing", "--cell", "sim"], endpoint=endpoint))
+    bus = Bus(endpoint, cell="sim", name="test")
+    states, truths = [], []
+    bus.subscribe_typed("motion", "state", states.append)
+    bus.subscribe_typed("motion", "truth", truths.append)
+    try:
+        wait_services(bus, ["motion", "sensing"], procs)
+        yield bus, states, truths
+    finally:
+        bus.close()
+        outs = [stop(p) for p in reversed(procs)]
+        for p, out in zip(reversed(procs), outs):
+            assert p.returncode == 0, out
+
+
+def test_reset_publishes_state_and_truth_then_sensing_renders_it(cell):
+    bus, states, truths = cell
+    r = bus.call("motion", s.ResetWorld(id="", tier=2, seed=1_000_001), timeout=180)
+    assert r.status == "ok" and r.state_seq >= 1
+    truth = wait_until(lambda: next((t for t in truths if t.seq == r.state_seq), None), 10, what="truth")
+    state = next(x for x in states if x.seq == r.state_seq)
+    assert truth.knots == 2 and state.tier == 2 and state.seed == 1_000_001
+    f = bus.call("sensing", s.FrameRequest(id="", min_state_seq=r.state_seq), timeout=60)
+    rgb, depth = f.rgb.numpy(), f.depth.numpy()
+    assert rgb.shape == (480, 640, 3) and depth.shape == (480, 640) and f.source == "mujoco"
+    # the cable is where the state says: bright pixels at its projected centre line
+    K = f.intrinsics
+    T = np.linalg.inv(np.asarray(f.camera_pose))
+    P = state.cable.numpy()
+    c = P @ T[:3, :3].T + T[:3, 3]
+    uv = np.stack([K.fx * c[:, 0] / c[:, 2] + K.cx, K.fy * c[:, 1] / c[:, 2] + K.cy], 1).round().astype(int)
+    grey = rgb.mean(2)
+    on = [grey[v - 1:v + 2, u - 1:u + 2].max() for u, v in uv if 1 <= u < 639 and 1 <= v < 479]
+    assert np.median(on) > np.median(grey) + 60
+    # the same state renders the same frame
+    f2 = bus.call("sensing", s.FrameRequest(id="", min_state_seq=r.state_seq), timeout=60)
+    assert f2.rgb.data == f.rgb.data and f2.depth.data == f.depth.data
+
+
+def test_out_of_reach_is_refused_and_nothing_moves(cell):
+    bus, states, _ = cell
+    before = states[-1]
+    r = bus.call("motion", s.Exposure(id="", grasp=(0.0, 0.9, 0.0), target=(0.0, 0.0, 0.0)), timeout=60)
+    assert r.status == "error" and "out of" in r.reason and r.robot_time_s == 0.0
+    after = wait_until(lambda: states[-1] if states[-1].seq == r.state_seq else None, 10, what="state")
+    np.testing.assert_array_equal(after.cable.numpy(), before.cable.numpy())
+
+
+def test_malformed_command_gets_error_reply(cell):
+    bus, _, _ = cell
+    import msgpack
+
+    got = []
+    bus.subscribe(bus.key("motion", "rep"), lambda k, p: got.append(s.decode(p, s.ErrorReply | s.PrimitiveResult | s.Pong)))
+    bus.put(bus.key("motion", "req"), msgpack.packb({"type": "ResetWorld/1", "id": "bad:1", "tier": "x", "seed": 1}))
+    err = wait_until(lambda: next((g for g in got if g.id == "bad:1"), None), 10, what="error reply")
+    assert isinstance(err, s.ErrorReply) and err.kind == "malformed" and "tier" in err.reason
+    assert isinstance(bus.call("motion", s.Ping(id=""), timeout=10), s.Pong)
+
+
+def test_reidemeister_move_over_the_bus_reports_robot_time(cell):
+    bus, states, truths = cell
+    r0 = bus.call("motion", s.ResetWorld(id="", tier=1, seed=1_000_002), timeout=180)
+    P = next(x for x in states if x.seq == r0.state_seq).cable.numpy()
+    a, b = P[4], P[-5]  # a test may aim with the true state; the policy never does
+    left, right = (a, b) if a[0] <= b[0] else (b, a)
+    r = bus.call("motion", s.ReidemeisterMove(id="", left_grasp=tuple(left), right_grasp=tuple(right)), timeout=300)
+    assert r.status == "ok", r.reason
+    assert r.grasped == [True, True]
+    assert 3.0 < r.robot_time_s < 30.0
+    after = wait_until(lambda: next((x for x in states if x.seq == r.state_seq), None), 10, what="state")
+    Q = after.cable.numpy()
+    # laid out in a wide U: the two grasped points end up far apart, the knot kept (it tightens)
+    assert np.linalg.norm(Q[4, :2] - Q[-5, :2]) > 0.5
+    assert next(t for t in truths if t.seq == r.state_seq).knots == 1

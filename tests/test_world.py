@@ -1,0 +1,245 @@
+"""The simulated world (services/world): real physics, each test able to fail.
+
+Fast tests use one knotted reset (tier 1) and a flat unknotted cable; slow ones
+(`-m slow`) reset every tier over several seeds.
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from services.world import groundtruth as GT  # noqa: E402
+from services.world import knots as K  # noqa: E402
+from services.world import model as M  # noqa: E402
+from services.world.reach import reachable, table_coverage  # noqa: E402
+from services.world.world import GRASP_TOLERANCE, Unreachable, World  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def world():
+    return World()
+
+
+@pytest.fixture(scope="module")
+def tier1(world):
+    """Tier 1 seed 2 (a dense overhand near an end), reset twice from scratch."""
+    world.reset(1, 2)
+    a = world.data.qpos.copy()
+    pa = world.cable_points()
+    world.reset(0, 5, drop=False)     # something else in between
+    world.reset(1, 2)
+    b = world.data.qpos.copy()
+    return a, b, pa
+
+
+@pytest.fixture(scope="module")
+def flat(world):
+    """An unknotted cable laid flat and settled; tests restore it with set_state."""
+    lay = K.layout(0, 3)
+    world._clear()
+    world.set_cable(lay.points)
+    world.settle(max_time=0.5, vel_tol=0.01)
+    return world.get_state()
+
+
+def _straight_vertex(P, arm):
+    """A vertex on a straight stretch, reachable by `arm`, far from other strands."""
+    best, score = None, -1.0
+    for i in range(10, len(P) - 10):
+        t1, t2 = P[i] - P[i - 2], P[i + 2] - P[i]
+        c = np.dot(t1, t2) / (np.linalg.norm(t1) * np.linalg.norm(t2))
+        if not reachable(arm, P[i]) or np.linalg.norm(P[i, :2] - M.ARM_BASES[arm, :2]) > 0.45:
+            continue
+        others = np.r_[0:max(0, i - 8), min(len(P), i + 9):len(P)]
+        clear = np.linalg.norm(P[others, :2] - P[i, :2], axis=1).min()
+        s = c + min(clear, 0.08) * 10
+        if s > score:
+            best, score = i, s
+    assert best is not None
+    return best
+
+
+def test_reset_is_deterministic(tier1):
+    a, b, _ = tier1
+    assert np.array_equal(a, b)
+
+
+def test_tier1_has_one_knot_after_settling(tier1):
+    _, _, P = tier1
+    kc = GT.count_knots(P)
+    assert kc.count == 1 and kc.agreed, kc
+    assert GT.strand_gap(P) > -0.001          # no strand sunk 1 mm into another
+
+
+def test_knot_specs_are_balanced():
+    from collections import Counter
+    for tier in (1, 2, 3):
+        c = Counter()
+        for seed in range(48 if tier > 1 else 8):
+            for k in K.knot_specs(tier, seed):
+                c[(k.type, k.size, k.placement)] += 1
+        assert len(c) == 8 and max(c.values()) == min(c.values()), (tier, c)
+
+
+def test_layout_is_flat_and_separated():
+    lay = K.layout(2, 1)
+    P = lay.points
+    assert P.shape == (M.N_VERT, 3)
+    seg = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    assert np.allclose(seg, M.SEG_LEN, rtol=0.02)
+    assert P[:, 2].min() >= M.CABLE_RADIUS - 1e-9 and P[:, 2].max() < 0.04
+    from services.world.geometry import min_nonadjacent_distance
+    assert min_nonadjacent_distance(P, 3) >= 3 * M.CABLE_RADIUS
+    assert GT.count_knots(P).count == 2
+
+
+def test_state_roundtrip_continues_identically(world, flat):
+    world.set_state(flat)
+    world.advance(0.1)
+    s = world.get_state()
+    world.advance(0.1)
+    a = world.cable_points()
+    world.set_state(s)
+    world.advance(0.1)
+    assert np.array_equal(a, world.cable_points())
+
+
+def test_pinch_holds(world, flat):
+    world.set_state(flat)
+    P = world.cable_points()
+    arm = 0 if P[70, 0] < 0 else 1
+    i = _straight_vertex(P, arm)
+    g = world.pinch(arm, P[i, :2])
+    assert g.success, g
+    hand, _ = world.hand_pose(arm)
+    world.move(arm, hand + [0, 0, 0.10], speed=0.4)
+    world.advance(0.3)
+    Q = world.cable_points()
+    k = g.segment
+    grasped = 0.5 * (Q[k] + Q[k + 1])
+    hand, _ = world.hand_pose(arm)
+    assert np.linalg.norm(grasped - hand) < 0.012          # still in the jaws
+    assert grasped[2] > 0.09                                # lifted with the hand
+    assert Q[max(0, k - 3), 2] > 0.03 and Q[min(M.N_SEG, k + 4), 2] > 0.03
+    world.release(arm)
+    world.advance(0.4)
+    assert world.cable_points()[k, 2] < 0.03                # and falls when released
+
+
+def test_cage_lets_the_cable_slide(world, flat):
+    world.set_state(flat)
+    P = world.cable_points()
+    arm = 0 if P[70, 0] < 0 else 1
+    i = _straight_vertex(P, arm)
+    g = world.cage(arm, P[i, :2])
+    assert g.success, g
+    hand, yaw = world.hand_pose(arm)
+    world.move(arm, hand + [0, 0, 0.03], speed=0.2)
+    Q = world.cable_points()
+    d_lift, _, _, _ = world.nearest_cable_point(world.hand_pose(arm)[0])
+    assert Q[g.segment, 2] > 0.015                          # the cage lifts the cable
+    s0 = _arc_at(world)
+    axis = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    hand, _ = world.hand_pose(arm)
+    target = hand + 0.10 * axis
+    if not reachable(arm, target):
+        target = hand - 0.10 * axis
+    world.move(arm, target, speed=0.1)
+    s1 = _arc_at(world)
+    d, _, _, _ = world.nearest_cable_point(world.hand_pose(arm)[0])
+    assert d < M.CAGE_INNER + 0.002                          # the cable is still in the cage
+    assert abs(s1 - s0) > 0.03, (s0, s1)                     # ... but slid through it
+
+
+def _arc_at(world):
+    """Arc length along the cable of the point nearest the gripper's centre."""
+    d, k, t, _ = world.nearest_cable_point(world.hand_pose(0 if world.mode[0] else 1)[0])
+    return (k + t) * M.SEG_LEN
+
+
+def test_grasp_far_from_the_cable_closes_on_nothing(world, flat):
+    world.set_state(flat)
+    P = world.cable_points()
+    arm = 0 if P[70, 0] < 0 else 1
+    i = _straight_vertex(P, arm)
+    t = P[i + 1] - P[i - 1]
+    n = np.array([-t[1], t[0]]) / np.linalg.norm(t[:2])
+    target = P[i, :2] + 0.03 * n
+    assert world.nearest_cable_point(target)[0] > GRASP_TOLERANCE
+    g = world.pinch(arm, target)
+    assert not g.success
+    hand, _ = world.hand_pose(arm)
+    world.move(arm, hand + [0, 0, 0.10])
+    assert world.cable_points()[:, 2].max() < 0.02
+    g = world.cage(arm, target)
+    assert not g.success
+
+
+def test_reach_and_refusal(world, flat):
+    world.set_state(flat)
+    assert table_coverage() > 0.9
+    assert reachable("left", [-0.3, 0.0, 0.05]) and not reachable("left", [0.55, 0.35, 0.05])
+    with pytest.raises(Unreachable):
+        world.move("left", [0.55, 0.35, 0.05])
+    with pytest.raises(Unreachable):
+        world.move("right", [0.2, 0.0, 0.05], speed=5.0)
+
+
+def test_ground_truth_outside_workspace():
+    P = np.zeros((5, 3))
+    P[:, 2] = M.CABLE_RADIUS
+    P[1, 0] = 0.7                    # beyond the table's end
+    P[2, 2] = -0.3                   # hanging below the table top
+    P[3, :2] = [0.55, 0.36]          # on the table, far corner: out of reach
+    off, far = GT.off_table(P), GT.out_of_reach(P)
+    assert off.tolist() == [False, True, True, False, False]
+    assert far[3] and not far[0] and far[2]
+
+
+def test_render_shows_the_cable(world, flat):
+    from services.world.camera import Camera
+    world.set_state(flat)
+    cam = Camera(world)
+    try:
+        f = cam.render(seed=3)
+        assert f.rgb.shape == (480, 640, 3) and f.rgb.dtype == np.uint8
+        assert f.depth.shape == (480, 640) and f.depth.dtype == np.float32
+        grey = f.rgb.mean(axis=2)
+        P = world.cable_points()
+        uv = np.round(cam.project(P)).astype(int)
+        on = grey[uv[:, 1], uv[:, 0]]
+        assert np.median(on) > 140, np.median(on)
+        for e in (0, -1):            # the plugs
+            u, v = np.round(cam.project(world.endpoints()[e])).astype(int)
+            assert grey[v - 1:v + 2, u - 1:u + 2].max() > 140
+        # table points at least 4 cm from any strand are dark
+        rng = np.random.default_rng(0)
+        q = np.column_stack([rng.uniform(-0.45, 0.45, 400), rng.uniform(-0.33, 0.33, 400),
+                             np.zeros(400)])
+        far = np.linalg.norm(q[:, None, :2] - P[None, :, :2], axis=2).min(1) > 0.04
+        uvq = np.round(cam.project(q[far])).astype(int)
+        assert np.median(grey[uvq[:, 1], uvq[:, 0]]) < 80
+        # depth agrees with the geometry at a table point
+        u, v = np.round(cam.project(q[far][0])).astype(int)
+        assert abs(f.depth[v, u] - cam.depth_of(q[far][0])[0]) < 0.01
+        # the same seed renders the same frame; another seed looks different
+        assert np.array_equal(cam.render(seed=3).rgb, f.rgb)
+        assert not np.array_equal(cam.render(seed=4).rgb, f.rgb)
+    finally:
+        cam.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("tier", [1, 2, 3])
+def test_initial_states_keep_their_knots(tier):
+    w = World()
+    for seed in range(4):
+        info = w.reset(tier, seed)
+        P = w.cable_points()
+        kc = GT.count_knots(P)
+        assert kc.count == tier and kc.agreed, (tier, seed, kc, info.knots)
+        assert GT.strand_gap(P) > -0.001
