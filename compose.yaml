@@ -18,6 +18,8 @@ x-sgtm: &sgtm
   environment:
     SGTM_BUS: ${SGTM_BUS:-tcp/127.0.0.1:7447}
     SGTM_CELL: ${SGTM_CELL:-default}
+    MUJOCO_GL: ${MUJOCO_GL:-egl}
+    SGTM_TORCH_THREADS: ${SGTM_TORCH_THREADS:-1}
 
 services:
   bus:
@@ -31,4 +33,18 @@ services:
     <<: *sgtm
     command: ["sgtm", "record", "--out", "${SGTM_RECORD:-runs/recording.mcap}"]
     depends_on: [bus]
+    restart: on-failure
+
+  motion:
+    <<: *sgtm
+    # the simulated robot: owns the MuJoCo world, publishes its state and ground truth
+    command: ["python", "-m", "services.motion", "--backend", "mujoco"]
+    depends_on: [bus, recorder]
+    restart: on-failure
+
+  sensing:
+    <<: *sgtm
+    # the simulated overhead RGB-D camera: renders the motion service's world state
+    command: ["python", "-m", "services.sensing", "--source", "mujoco"]
+    depends_on: [bus, recorder]
     restart: on-failure

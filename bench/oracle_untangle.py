@@ -56,27 +56,87 @@ def _separations(want: float):
     return out
 
 
-def run_seed(world: World, seed: int, tries: int, margin: float, rule: str = "tail") -> dict:
+EXPOSE_CENTRE = np.array([0.0, -0.05])   # the middle of the bimanual region
+EXPOSE_OFFSET = 0.05                    # m of cable beyond the knot's arc to grasp at
+
+
+def _oracle_knot(tr):
+    return next((x for x in tr.knot_list if x.oracle is not None), None)
+
+
+def _pairing_reaches(cage, pinch) -> bool:
+    return any(bool(PR.reachable(a, cage)) and bool(PR.reachable(b, pinch))
+               for a, b in (("left", "right"), ("right", "left")))
+
+
+def exposure_command(P: np.ndarray, ki, seed: int, k: int):
+    """The exposure for a knot no arm pairing reaches: grasp the cable EXPOSE_OFFSET beyond
+    the knot's arc on the standing side (away from the free end it is untied from, so the
+    tail trails behind), at the first point clear of other strands, and pull it so that the
+    knot's centre lands on EXPOSE_CENTRE (shortened until an arm reaches grasp and target)."""
+    o = ki.oracle
+    L = TR._arclen(P)
+    i0, i1 = ki.arc
+    sgn = 1.0 if o.endpoint == 0 else -1.0
+    ell0 = TR._s_to_len(L, i1 if o.endpoint == 0 else i0) + sgn * EXPOSE_OFFSET
+    ell0 = float(np.clip(ell0, 0.05, L[-1] - 0.05))
+    s, _ = TR._search(P, L, ell0, float(np.clip(ell0 + sgn * 0.15, 0.05, L[-1] - 0.05)))
+    g = TR._at(P, s)
+    centre = P[i0:i1 + 1].mean(0)
+    shift = EXPOSE_CENTRE - centre[:2]
+    for f in np.linspace(1.0, 0.3, 8):
+        t = np.array([*(g[:2] + f * shift), 0.02])
+        for arm in ("left", "right"):
+            if PR.reachable(arm, g) and PR.reachable(arm, t) and \
+                    PR.reachable(arm, g + [0, 0, PR.LIFT_CLEAR]) and PR.reachable(arm, t + [0, 0, PR.LIFT_CLEAR]):
+                return m.Exposure(id=f"{seed}-x{k}", grasp=tuple(map(float, g)), target=tuple(map(float, t)),
+                                  arm=arm)
+    return None
+
+
+def run_seed(world: World, seed: int, tries: int, margin: float, rule: str = "inside",
+             pull_scale: float = 1.0, max_exposures: int = 2) -> dict:
     t0 = time.perf_counter()
     info = world.reset(1, seed)
     spec = info.knots[0]
     rec = {"seed": seed, "type": spec.type, "size": spec.size, "diameter": round(spec.diameter, 3),
-           "placement": spec.placement, "tries": [], "untied": False, "reset_wall_s": 0.0}
+           "placement": spec.placement, "tries": [], "exposures": [], "untied": False,
+           "reset_wall_s": 0.0, "robot_s": 0.0}
     rec["reset_wall_s"] = round(time.perf_counter() - t0, 2)
-    orule = "inside" if rule == "inside" else "tail"
+    orule = "tail" if rule in ("tail", "swapped") else "inside"
     tr = TR.analyse(world.cable_points(), rule=orule)
     rec["knots0"] = tr.knots
     for k in range(tries):
         if tr.untangled:
             break
-        ki = next((x for x in tr.knot_list if x.oracle is not None), None)
+        ki = _oracle_knot(tr)
+        # exposure (not a dilation): bring a knot that no arm pairing reaches to the middle
+        n_exp = 0
+        while ki is not None and not _pairing_reaches(ki.oracle.cage, ki.oracle.pinch) \
+                and n_exp < max_exposures:
+            cmd = exposure_command(world.cable_points(), ki, seed, len(rec["exposures"]))
+            if cmd is None:
+                break
+            res = PR.execute(world, cmd)
+            world.settle(max_time=1.0)
+            tr = TR.analyse(world.cable_points(), rule=orule)
+            ki = _oracle_knot(tr)
+            rec["robot_s"] += res.robot_time_s
+            rec["exposures"].append({"before_try": k, "status": res.status, "reason": res.reason,
+                                     "robot_s": res.robot_time_s, "knots": tr.knots,
+                                     "reaches": bool(ki is not None and _pairing_reaches(ki.oracle.cage, ki.oracle.pinch))})
+            n_exp += 1
+            if tr.untangled:
+                break
+        if tr.untangled:
+            break
         if ki is None:
             rec["tries"].append({"result": "no oracle", "knots": tr.knots, "agreed": tr.knots_agreed})
             break
         o = ki.oracle
         arc_len = ki.arc[1] - ki.arc[0]
         cage, pinch = (o.pinch, o.cage) if rule == "swapped" else (o.cage, o.pinch)
-        want = o.tail_length_m + margin
+        want = pull_scale * o.tail_length_m + margin
         res, sep = None, None
         tw = time.perf_counter()
         for sep in _separations(want):
@@ -87,6 +147,7 @@ def run_seed(world: World, seed: int, tries: int, margin: float, rule: str = "ta
                 break
         world.settle(max_time=1.0)
         after = TR.analyse(world.cable_points(), rule=orule)
+        rec["robot_s"] += res.robot_time_s
         t = {"endpoint": o.endpoint, "tail_m": round(o.tail_length_m, 3), "want_m": round(want, 3),
              "sep_m": round(sep, 3), "status": res.status, "reason": res.reason,
              "grasped": res.grasped, "robot_s": res.robot_time_s,
@@ -96,10 +157,15 @@ def run_seed(world: World, seed: int, tries: int, margin: float, rule: str = "ta
              "outside": round(after.outside_workspace, 3)}
         if after.knot_list:
             t["arc_after"] = after.knot_list[0].arc[1] - after.knot_list[0].arc[0]
+            ka = _oracle_knot(after)
+            if ka is not None:
+                t["tail_after_m"] = round(ka.oracle.tail_length_m, 3)
         rec["tries"].append(t)
         tr = after
     rec["untied"] = bool(tr.untangled)
     rec["n_tries"] = len(rec["tries"])
+    rec["n_exposures"] = len(rec["exposures"])
+    rec["robot_s"] = round(rec["robot_s"], 2)
     rec["wall_s"] = round(time.perf_counter() - t0, 2)
     return rec
 
@@ -111,8 +177,8 @@ def table(recs: list[dict]) -> str:
         groups[(r["type"], r["size"], "*")].append(r)
         groups[(r["type"], "*", "*")].append(r)
         groups[("*", "*", "*")].append(r)
-    lines = [f"{'type':9} {'size':6} {'place':7} {'n':>3} {'untied':>7} {'share':>6} {'med tries':>9} "
-             f"{'miss p/c':>8} {'refused':>7} {'tighter':>7} {'wall s':>7}"]
+    lines = [f"{'type':9} {'size':6} {'place':7} {'n':>3} {'untied':>7} {'share':>6} {'med dil':>7} "
+             f"{'exposed':>7} {'miss p/c':>8} {'refused':>7} {'med robot s':>11} {'wall s':>7}"]
     for key in sorted(groups, key=lambda k: tuple("~" if x == "*" else x for x in k)):
         g = groups[key]
         u = [r for r in g if r["untied"]]
@@ -120,11 +186,14 @@ def table(recs: list[dict]) -> str:
         miss_p = sum(1 for t in tries if len(t["grasped"]) > 0 and not t["grasped"][0])
         miss_c = sum(1 for t in tries if len(t["grasped"]) > 1 and not t["grasped"][1])
         refused = sum(1 for r in g for t in r["tries"] if t.get("status") == "error")
-        tighter = sum(1 for t in tries if t.get("arc_after") is not None and t["arc_after"] < t["arc_before"])
+        exposed = sum(1 for r in g if r.get("n_exposures", 0) > 0)
         med = statistics.median([r["n_tries"] for r in u]) if u else float("nan")
+        robot = statistics.median([r.get("robot_s", 0.0) for r in u]) if u else float("nan")
         wall = statistics.median([r["wall_s"] for r in g])
         lines.append(f"{key[0]:9} {key[1]:6} {key[2]:7} {len(g):3d} {len(u):7d} {len(u) / len(g):6.0%} "
-                     f"{med:9.1f} {miss_p:>3d}/{miss_c:<4d} {refused:7d} {tighter:7d} {wall:7.1f}")
+                     f"{med:7.1f} {exposed:7d} {miss_p:>3d}/{miss_c:<4d} {refused:7d} {robot:11.1f} {wall:7.1f}")
+    lines.append("med dil: median dilations of the untied; exposed: seeds that needed an exposure "
+                 "first; med robot s: median robot time of the untied (exposures included)")
     return "\n".join(lines)
 
 
@@ -134,7 +203,8 @@ def main(argv=None) -> int:
     ap.add_argument("--start", type=int, default=1_000_000)
     ap.add_argument("--tries", type=int, default=3)
     ap.add_argument("--margin", type=float, default=0.10, help="m of pull beyond the traced tail length")
-    ap.add_argument("--rule", choices=["tail", "inside", "swapped"], default="tail")
+    ap.add_argument("--rule", choices=["tail", "inside", "swapped"], default="inside")
+    ap.add_argument("--pull-scale", type=float, default=1.0, help="separation = scale * tail + margin")
     ap.add_argument("--json", type=Path, help="write every seed's record here (JSON lines)")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--only", type=int, nargs="*", help="these seeds instead of --start/--seeds")
@@ -144,7 +214,7 @@ def main(argv=None) -> int:
     fh = a.json.open("w") if a.json else None
     seeds = a.only or range(a.start, a.start + a.seeds)
     for seed in seeds:
-        r = run_seed(world, seed, a.tries, a.margin, a.rule)
+        r = run_seed(world, seed, a.tries, a.margin, a.rule, a.pull_scale)
         recs.append(r)
         if fh:
             fh.write(json.dumps(r) + "\n")
@@ -152,7 +222,8 @@ def main(argv=None) -> int:
         if not a.quiet:
             tries = "; ".join(f"e{t.get('endpoint')} tail {t.get('tail_m')} sep {t.get('sep_m')} "
                               f"g{t.get('grasped')} -> {t.get('knots')}{'' if t.get('agreed', True) else '?'}"
-                              f"{' ' + t['reason'] if t.get('reason') else ''}" for t in r["tries"])
+                              f"{' ' + t['reason'] if t.get('reason') else ''} ta {t.get('tail_after_m')}" for t in r["tries"])
+            tries = f"x{r['n_exposures']} " + tries
             print(f"{seed} {r['type']:8} {r['size']:5} {r['placement']:6} "
                   f"{'UNTIED' if r['untied'] else 'knot  '} {r['wall_s']:5.1f}s | {tries}", flush=True)
     print(table(recs))

@@ -125,6 +125,21 @@ def write_frames(w: World, outdir: Path, tiers):
             cv2.imwrite(str(outdir / f"tier{tier}_seed0_depth.png"),
                         cv2.applyColorMap((255 * (1 - dn)).astype(np.uint8), cv2.COLORMAP_VIRIDIS))
             paths.append(p)
+        # mid-primitive: tier 1 seed 0, one gripper pinching and lifting, the other caging
+        w.reset(1, 0)
+        for arm in (0, 1):
+            i = _grasp_vertex(w, arm)
+            if i is None:
+                continue
+            P = w.cable_points()
+            g = (w.pinch if arm == 0 else w.cage)(arm, P[i, :2])
+            if g.success:
+                hand, _ = w.hand_pose(arm)
+                w.move(arm, hand + [0, 0, 0.08 if arm == 0 else 0.03], speed=0.3)
+        f = cam.render(seed=7)
+        p = outdir / "tier1_seed0_grasped.png"
+        cv2.imwrite(str(p), f.rgb[..., ::-1])
+        paths.append(p)
     finally:
         cam.close()
     return paths
@@ -133,7 +148,7 @@ def write_frames(w: World, outdir: Path, tiers):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=int, default=5, help="initial states per tier")
-    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--first-seed", type=int, default=1_000_000, help="benchmarks use seeds from 1,000,000 up (never trained on)")
     ap.add_argument("--tiers", default="1,2,3")
     ap.add_argument("--frames", default="", help="folder for PNGs of the initial states")
     ap.add_argument("--skip-speed", action="store_true")
@@ -147,6 +162,8 @@ def main(argv=None):
     if a.frames:
         for p in write_frames(w, Path(a.frames), tiers):
             print("wrote", p)
+    if a.seeds <= 0:
+        return
     resets, kept, gaps, lost = {t: [] for t in tiers}, {t: 0 for t in tiers}, {t: [] for t in tiers}, []
     spd = {"settled": [], "pinch drag": [], "cage drag": [], "two-arm pull": []}
     pulls = {t: [] for t in tiers}

@@ -16,8 +16,14 @@ from schemas import codec, keys
 from schemas.messages import AnyMessage
 
 
-def _match(pattern: str | None, key: str) -> bool:
-    return pattern is None or zenoh.KeyExpr(pattern).intersects(zenoh.KeyExpr(key))
+def _match(patterns: str | list[str] | None, key: str) -> bool:
+    """No pattern matches every key; else the key must match one of the key expressions."""
+    if not patterns:
+        return True
+    if isinstance(patterns, str):
+        patterns = [patterns]
+    k = zenoh.KeyExpr(key)
+    return any(zenoh.KeyExpr(p).intersects(k) for p in patterns)
 
 
 def _iso(ns: int) -> str:
@@ -69,7 +75,7 @@ def print_info(d: dict[str, Any]) -> None:
         print(f"{k['key']:<{w}}  {k['schema'] or '-':<{ws}}  {k['count']:>7}  {k['bytes'] / 1e6:9.3f}  {rate}")
 
 
-def cat(path: str, key: str | None = None, limit: int | None = None, arrays: str = "summary", out=sys.stdout) -> int:
+def cat(path: str, key: str | list[str] | None = None, limit: int | None = None, arrays: str = "summary", out=sys.stdout) -> int:
     """Print each message decoded, one JSON object a line. Returns the number printed."""
     rec = Recording(path)
     n = 0
@@ -90,7 +96,7 @@ def cat(path: str, key: str | None = None, limit: int | None = None, arrays: str
     return n
 
 
-def play(path: str, bus_arg: str | None, rate: float | None, key: str | None = None, to_cell: str | None = None,
+def play(path: str, bus_arg: str | None, rate: float | None, key: str | list[str] | None = None, to_cell: str | None = None,
          quiet: bool = False) -> int:
     """Republish every message in log-time order with its relative timing (`rate` x), or as fast
     as possible when `rate` is None. Returns the number published."""
@@ -132,7 +138,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     pc = rs.add_parser("cat", help="decoded messages, one JSON object a line")
     pc.add_argument("file")
-    pc.add_argument("--key", default=None, help="only keys matching this key expression (e.g. 'sgtm/*/motion/**')")
+    pc.add_argument("--key", action="append", default=None, help="only keys matching this key expression (e.g. 'sgtm/*/motion/**'); repeatable")
     pc.add_argument("--limit", type=int, default=None)
     pc.add_argument("--arrays", choices=["summary", "full"], default="summary", help="print arrays as a summary or in full")
 
@@ -142,7 +148,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g = pp.add_mutually_exclusive_group()
     g.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
     g.add_argument("--as-fast-as-possible", action="store_true", help="ignore the recorded timing")
-    pp.add_argument("--key", default=None, help="only keys matching this key expression")
+    pp.add_argument("--key", action="append", default=None, help="only keys matching this key expression; repeatable")
     pp.add_argument("--to-cell", default=None, help="publish into another cell's keys")
 
 

@@ -99,7 +99,7 @@ def recorded(tmp_path_factory):
 
 def test_up_starts_router_and_recorder_and_stops_cleanly(recorded):
     assert recorded["rc"] == 0, recorded["output"]
-    assert set(recorded["pids"]) == {"bus", "recorder"}
+    assert set(recorded["pids"]) == {"bus", "recorder", "motion", "sensing"}
     for line in ["bus      | alive", "recorder | alive", "recorder | stopped (exit code 0)"]:
         assert line in recorded["output"]
     # launcher output is prefixed with each entry's name
@@ -113,8 +113,9 @@ def test_sigterm_leaves_no_child_behind(recorded):
 
 def test_mcap_holds_every_message_in_order_byte_for_byte(recorded):
     rec = Recording(recorded["mcap"], validate_crcs=True)
-    got = [(r.key, sha(r.data), r.publish_time_ns) for r in rec if "/rec/" in r.key]
     sent = [(m["key"], m["sha"], m["stamp_ns"]) for m in recorded["sent"]]
+    published = {k for k, _, _ in sent}  # the sim services publish their own state beside
+    got = [(r.key, sha(r.data), r.publish_time_ns) for r in rec if r.key in published]
     assert len(sent) == 60
     assert rec.complete
     assert got == sent  # same keys, same bytes, same order; publish time = sender's stamp
@@ -165,7 +166,7 @@ def test_replay_play_reaches_a_subscriber_in_order(recorded, router):
         time.sleep(0.3)
         t0 = time.monotonic()
         p = subprocess.run([PY, "-m", "orchestrator.cli", "replay", "play", recorded["mcap"], "--bus", router,
-                            "--key", "sgtm/rec/**", "--rate", "2"], capture_output=True, text=True, timeout=120, cwd=REPO)
+                            "--key", "sgtm/rec/orchestrator/**", "--key", "sgtm/rec/sensing/**", "--rate", "2"], capture_output=True, text=True, timeout=120, cwd=REPO)
         assert p.returncode == 0, p.stderr
         wait_until(lambda: len(got) >= 60, 10, what="replayed messages")
     sent = [(m["key"], m["sha"]) for m in recorded["sent"]]

@@ -140,7 +140,6 @@ def test_cage_lets_the_cable_slide(world, flat):
     hand, yaw = world.hand_pose(arm)
     world.move(arm, hand + [0, 0, 0.03], speed=0.2)
     Q = world.cable_points()
-    d_lift, _, _, _ = world.nearest_cable_point(world.hand_pose(arm)[0])
     assert Q[g.segment, 2] > 0.015                          # the cage lifts the cable
     s0 = _arc_at(world)
     axis = np.array([np.cos(yaw), np.sin(yaw), 0.0])

@@ -2,6 +2,18 @@
 
 Imported only by the sim motion and sim sensing services and by tools that make data or
 evaluate. The policy and perception never import it.
+
+Modules, one job each:
+- `model`: the MJCF (table, cable with plugs, grippers, camera, lights) and its constants;
+- `reach`: the arms' reach and speed limits (`reachable(arm, xyz)`);
+- `knots`: knotted, flat initial centre lines, a pure function of (tier, seed);
+- `world`: `World`, the physics: `reset(tier, seed)`, gripper actions, state save/restore;
+- `camera`: `Camera`, the overhead RGB-D camera (offscreen, CPU) and `project`;
+- `groundtruth`: what the state says (off table, out of reach, strand gap, knot count);
+- `geometry`: polyline helpers; `topology`: knot counting (Alexander polynomial).
+
+    from services.world.world import World
+    w = World(); w.reset(tier=1, seed=0); points = w.cable_points()
 """
 
 import os

@@ -149,8 +149,6 @@ def knot_template(kind: str, diameter: float, step: float = DENSE_STEP):
     tau = xy[1] - xy[-1]
     tau /= np.linalg.norm(tau)
     nrm = xy[0] / np.linalg.norm(xy[0])
-    if np.dot(np.array([-tau[1], tau[0]]), nrm) < 0:   # make (tau, nrm) right-handed
-        pass
     closed = np.vstack([xy, xy[:1]])
     zc = np.concatenate([z, z[:1]])
     s = G.arclength(closed)
@@ -337,9 +335,6 @@ def relax(points: np.ndarray, target: float = 3.3 * CABLE_RADIUS, iters: int = 3
     return v
 
 
-_debug: list = []
-
-
 def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
     """The flat knotted centre line of (tier, seed): N_VERT points, vertex 0 = endpoint 0."""
     specs = knot_specs(tier, seed)
@@ -423,10 +418,8 @@ def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
         s = G.arclength(dense)
         t = np.arange(N_VERT) * SEG_LEN
         if t[-1] > s[-1]:
-            _debug.append(("short", s[-1]))
             continue
         pts = np.stack([np.interp(t, s, dense[:, c]) for c in range(3)], 1)
-        kv = np.round(np.interp(t, s, kid.astype(float) + 0.0)).astype(int)
         # ranges of vertices belonging to each knot
         ranges = []
         for k in range(len(specs)):
@@ -435,7 +428,6 @@ def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
         pts = relax(pts)
         dmin = G.min_nonadjacent_distance(pts, min_gap=3)
         if dmin < 3.0 * CABLE_RADIUS:
-            _debug.append(("dmin", dmin))
             continue
         # alternate which end the series is measured from, evenly over seeds
         if (seed // 8) % 2 == 1:

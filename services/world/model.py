@@ -23,7 +23,8 @@ carries a plug (a heavier, thicker sphere; drawn as a 2 cm capsule by the camera
 Grippers (arm 0 = left, arm 1 = right):
 - `hand_{a}`: mocap body, visual only (the gripper the camera sees); pinch equalities
   `pinch_{a}_0/1` (connect, body1 = hand, body2 = a cable vertex chosen at grasp time).
-- `cage_{a}`: mocap tube walls (roof and two sides, 4 cm long, 3 mm clearance), and
+- `cage_{a}`: mocap tube walls (roof and two sides, 2 cm long, 3 mm clearance; drawn only,
+  the cage holds the cable through rings, see CAGE_SLICES), and
   `cagefloor_{a}`: its floor plate, a separate mocap body so that it can be slid in flush with
   the table top under the cable while the walls come down from above. Parked far below the
   floor when unused (switching contype at run time does not work in 3.17).
@@ -56,10 +57,26 @@ PLUG_RADIUS = 0.006         # physics: a sphere on each end vertex
 PLUG_MASS = 0.015
 PLUG_LENGTH = 0.02          # drawn as a capsule this long
 
-CAGE_LENGTH = 0.04
+CAGE_LENGTH = 0.02          # the jaws' width along the cable (the fingers are 2 cm wide)
 CAGE_CLEARANCE = 0.003
 CAGE_WALL = 0.004           # wall thickness
 CAGE_INNER = CABLE_RADIUS + CAGE_CLEARANCE   # half-size of the free square section
+
+# The cage as a ring (world.py, `World._ring_forces`): a closed cage gripper holds the cable
+# loosely, so the cable can slide along its axis but cannot leave it. Collidable thin walls
+# lost the cable (lifting at 0.3-0.4 m/s left it on the table; the +-0.35 rad, 3 Hz wrist
+# motion threw it out within 5-15 cm of pull), so the walls are visual only and the cage
+# acts through CAGE_SLICES rings along its length: each physics step, at each ring, the
+# point c of the caged strand nearest the ring's centre g is found and, where the centre
+# line lies farther than CAGE_CLEARANCE from g, a normal-only spring-damper force pulls it
+# back (on the two vertices of c's segment, split by the fraction along it). No axial force:
+# the cable slides freely along the cage; when the free end passes a ring, that ring is
+# empty. The spring is explicit: CAGE_RING_K and CAGE_RING_C stay inside the stability limit
+# of ~1 g vertices at a 2 ms step (k < 4 m / dt^2 with all three rings on one segment).
+CAGE_SLICES = (-0.007, 0.0, 0.007)   # ring positions along the cage axis (m)
+CAGE_RING_K = 250.0         # N/m per ring, beyond the clearance
+CAGE_RING_C = 0.15          # N s/m per ring, on the normal relative velocity
+CAGE_RING_WINDOW = 3        # segments either side of the last one searched each step
 
 # Timestep and friction cone: SIM-NOTES used 2 ms and pyramidal cones. Elliptic cones cost
 # 35-45% less per step here (fewer constraint rows, same Newton iterations) and hold the
@@ -67,6 +84,13 @@ CAGE_INNER = CABLE_RADIUS + CAGE_CLEARANCE   # half-size of the free square sect
 # procedure, but tightening an overhand by a two-arm pull then let strands sink up to 3 mm
 # into each other at 5 N (3 ms), against under 1 mm at up to 21 N with 2 ms: 2 ms it is.
 TIMESTEP = 0.002
+
+# Gripper fingers: two boxes that collide with the cable (not with the table), so a knot's
+# loop cannot slide over a pinching gripper. Open, their inner faces are 12 mm from the jaw
+# centre; closed on a pinch, 4 mm (the cable's surface is at 3.5 mm).
+FINGER_HALF = 0.004
+FINGER_OPEN = 0.012 + FINGER_HALF
+FINGER_CLOSED = CABLE_RADIUS + 0.0005 + FINGER_HALF
 
 # --- robot layout ---------------------------------------------------------------------
 # YuMi's shoulders overhang the table: each arm's base point (its shoulder projected on the
@@ -107,16 +131,16 @@ def _hand_xml(a: int) -> str:
     <body name="hand_{a}" mocap="true" pos="{p[0]} {p[1]} {p[2]}">
       <geom name="hand_{a}_wrist" type="box" size="0.022 0.030 0.035" pos="0 0 0.085" material="gripper" contype="0" conaffinity="0" group="1"/>
       <geom name="hand_{a}_palm" type="box" size="0.012 0.026 0.012" pos="0 0 0.040" material="gripper_dark" contype="0" conaffinity="0" group="1"/>
-      <geom name="hand_{a}_f0" type="box" size="0.010 0.004 0.016" pos="0 0.010 0.014" material="gripper_dark" contype="0" conaffinity="0" group="1"/>
-      <geom name="hand_{a}_f1" type="box" size="0.010 0.004 0.016" pos="0 -0.010 0.014" material="gripper_dark" contype="0" conaffinity="0" group="1"/>
+      <geom name="hand_{a}_f0" type="box" size="0.010 {FINGER_HALF} 0.016" pos="0 {FINGER_OPEN} 0.014" material="gripper_dark" contype="2" conaffinity="0" condim="3" friction="0.5" group="1"/>
+      <geom name="hand_{a}_f1" type="box" size="0.010 {FINGER_HALF} 0.016" pos="0 {-FINGER_OPEN} 0.014" material="gripper_dark" contype="2" conaffinity="0" condim="3" friction="0.5" group="1"/>
     </body>"""
 
 
 def _cage_xml(a: int) -> str:
     hl, w, t = CAGE_LENGTH / 2, CAGE_INNER, CAGE_WALL / 2
     p, q = PARK[a], PARK_FLOOR[a]
-    # collide with the cable only (contype 2 against the cable's conaffinity 3)
-    g = 'contype="2" conaffinity="0" condim="3" friction="0.3" group="3" rgba="0.6 0.6 0.6 1"'
+    # visual only: the cage holds the cable through its rings (see CAGE_SLICES)
+    g = 'contype="0" conaffinity="0" group="3" rgba="0.6 0.6 0.6 1"'
     return f"""
     <body name="cage_{a}" mocap="true" pos="{p[0]} {p[1]} {p[2]}">
       <geom name="cage_{a}_roof" type="box" size="{hl} {w + 2 * t} {t}" pos="0 0 {w + t}" {g}/>
@@ -160,7 +184,7 @@ def build_xml() -> str:
         f'<connect name="lift_{e}" body1="lift_{e}" body2="cable_{0 if e == 0 else N_SEG}" anchor="0 0 0" '
         f'active="false" solref="0.004 1" solimp="0.95 0.99 0.001"/>'
         for e in range(2))
-    cp, ct = CAM_POS, CAM_TARGET
+    cp = CAM_POS
     ext = TABLE_HALF_X - FOAM_HALF_X
     return f"""<mujoco model="sgtm_cell">
   <compiler autolimits="true"/>
@@ -261,6 +285,7 @@ class Ids:
         self.cagefloor = [mocap(f"cagefloor_{a}") for a in range(2)]
         self.lift = [mocap(f"lift_{e}") for e in range(2)]
         self.hand_body = [name(B, f"hand_{a}") for a in range(2)]
+        self.fingers = [[name(G, f"hand_{a}_f{k}") for k in range(2)] for a in range(2)]
         self.pinch_eq = [[name(E, f"pinch_{a}_{k}") for k in range(2)] for a in range(2)]
         self.lift_eq = [name(E, f"lift_{e}") for e in range(2)]
         self.plug_geom = [name(G, "plug_0"), name(G, "plug_1")]

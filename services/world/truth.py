@@ -87,9 +87,10 @@ CLEARANCE = 0.015       # m, horizontal room around a grasp point to every other
 OWN_STRAND = 0.04       # m along the cable within which cable counts as the same strand
 END_KEEP = 0.03         # m, a cage point stays at least this far from the free end
 KNOT_EXTEND = 0.15      # m of cable beyond a knot's arc whose crossings with it still count
-CAGE_TUBE_HALF = 0.025  # m: the cage's jaws reach this far along the cable either side
+CAGE_TUBE_HALF = 0.012  # m: the cage's jaws reach this far along the cable either side
 CAGE_OFFSET_IN = 0.015  # m, rule 'inside': least cable from the entry crossing into the knot
 CAGE_SEARCH = 0.15      # m of tail searched for a clear cage point
+CAGE_SEARCH_IN = 0.06   # m of knot searched for a clear cage point, rule 'inside'
 PINCH_SEARCH = 0.08     # m of loop searched either way for a clear pinch point
 BOX_PAD_PX = 6.0        # knot boxes: padding in pixels (plus BOX_PAD_FRAC of the size)
 BOX_PAD_FRAC = 0.1
@@ -286,7 +287,7 @@ def oracle_points(points: np.ndarray, arc: tuple[int, int], endpoint: int,
     stop = ell_e + sgn * (CAGE_OFFSET + CAGE_SEARCH)
     stop = max(stop, end_ell) if endpoint == 0 else min(stop, end_ell)
     if rule == "inside":
-        start, stop = ell_e - sgn * CAGE_OFFSET_IN, ell_e - sgn * (CAGE_OFFSET_IN + 0.06)
+        start, stop = ell_e - sgn * CAGE_OFFSET_IN, ell_e - sgn * (CAGE_OFFSET_IN + CAGE_SEARCH_IN)
     elif rule != "tail":
         raise ValueError(f"rule must be 'tail' or 'inside', not {rule!r}")
     cage_s, cage_c = _search(P, L, start, stop, tube=True)

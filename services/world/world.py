@@ -78,6 +78,11 @@ class World:
         self.mode = np.zeros(2, int)                 # per arm: open / pinch / cage
         self.grip_segment = np.full(2, -1)
         self.yaw = np.zeros(2)
+        # cage rings: per arm and ring (M.CAGE_SLICES) the caged segment (-1: empty) and the
+        # ring centre at the previous step (for its velocity)
+        self.ring_seg = np.full((2, len(M.CAGE_SLICES)), -1)
+        self.ring_prev = np.zeros((2, len(M.CAGE_SLICES), 3))
+        self.ring_stats = {"max_excess": 0.0, "max_force": 0.0}
         self.info: ResetInfo | None = None
         self._park_all()
         mujoco.mj_forward(m, self.data)
@@ -104,7 +109,94 @@ class World:
         self.model.flex_bending[self._bend_idx] = self._bend0 * self.bend_scale
 
     def step(self, n: int = 1):
-        mujoco.mj_step(self.model, self.data, nstep=int(n))
+        if not (self.ring_seg >= 0).any():
+            mujoco.mj_step(self.model, self.data, nstep=int(n))
+            return
+        for _ in range(int(n)):
+            self._ring_forces()
+            mujoco.mj_step(self.model, self.data)
+        if not (self.ring_seg >= 0).any():
+            self._clear_ring_forces()
+
+    # --- the cage's rings ---------------------------------------------------------------
+    def _ring_centres(self, a: int) -> np.ndarray:
+        d, ids = self.data, self.ids
+        y = float(self.yaw[a])
+        u = np.array([np.cos(y), np.sin(y), 0.0])
+        return d.mocap_pos[ids.hand[a]] + np.outer(M.CAGE_SLICES, u)
+
+    def _clear_ring_forces(self):
+        self.data.xfrc_applied[self.ids.vert_body, :] = 0.0
+
+    def _start_ring(self, a: int, k: int):
+        """Close the rings of arm a's cage around the strand of segment k."""
+        P = self.cable_points()
+        G = self._ring_centres(a)
+        for i, g in enumerate(G):
+            self.ring_seg[a, i] = self._ring_nearest(P, g, k)[0]
+        self.ring_prev[a] = G
+
+    @staticmethod
+    def _ring_nearest(P: np.ndarray, g: np.ndarray, k: int):
+        """(segment, fraction, point) of the cable nearest g among the segments within
+        CAGE_RING_WINDOW of k (the ring follows its own strand, never jumps to another)."""
+        lo = max(0, k - M.CAGE_RING_WINDOW)
+        hi = min(M.N_SEG - 1, k + M.CAGE_RING_WINDOW)
+        a, b = P[lo:hi + 1], P[lo + 1:hi + 2]
+        ab = b - a
+        t = np.clip(((g - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-12), 0.0, 1.0)
+        c = a + t[:, None] * ab
+        j = int(np.argmin(((c - g) ** 2).sum(1)))
+        return lo + j, float(t[j]), c[j]
+
+    def _ring_forces(self):
+        """Normal-only spring-damper forces of the active rings on the caged strands (see
+        model.CAGE_SLICES). A ring whose centre lies beyond the cable's free end is empty
+        from then on: the end has slid out through it."""
+        d, ids, dt = self.data, self.ids, self.model.opt.timestep
+        q0 = ids.vert_qadr[0]
+        P = ids.vert_body0 + d.qpos[q0:q0 + 3 * M.N_VERT].reshape(-1, 3)
+        V = d.qvel[ids.vert_dadr[0]:ids.vert_dadr[0] + 3 * M.N_VERT].reshape(-1, 3)
+        F = np.zeros((M.N_VERT, 3))
+        for a in range(2):
+            if not (self.ring_seg[a] >= 0).any():
+                continue
+            G = self._ring_centres(a)
+            for i, g in enumerate(G):
+                k = int(self.ring_seg[a, i])
+                if k < 0:
+                    continue
+                k, t, c = self._ring_nearest(P, g, k)
+                tau = P[k + 1] - P[k]
+                tau /= max(np.linalg.norm(tau), 1e-12)
+                dv = g - c
+                along = float(dv @ tau)
+                if (k == 0 and t == 0.0 and along < 0) or (k == M.N_SEG - 1 and t == 1.0 and along > 0):
+                    self.ring_seg[a, i] = -1          # the free end has left this ring
+                    continue
+                self.ring_seg[a, i] = k
+                dn = dv - along * tau
+                r = float(np.linalg.norm(dn))
+                e = r - M.CAGE_CLEARANCE
+                if e <= 0.0:
+                    continue
+                n = dn / r
+                vg = (g - self.ring_prev[a, i]) / dt
+                vc = (1 - t) * V[k] + t * V[k + 1]
+                f = M.CAGE_RING_K * e + M.CAGE_RING_C * float((vg - vc) @ n)
+                f = max(f, 0.0)
+                F[k] += (1 - t) * f * n
+                F[k + 1] += t * f * n
+                st = self.ring_stats
+                st["max_excess"] = max(st["max_excess"], e)
+                st["max_force"] = max(st["max_force"], f)
+            self.ring_prev[a] = G
+        d.xfrc_applied[ids.vert_body, 0:3] = F
+
+    def cage_holds(self, arm) -> bool:
+        """Whether arm's cage still has the cable in at least one of its rings."""
+        a = arm_index(arm)
+        return bool(self.mode[a] == MODE_CAGE and (self.ring_seg[a] >= 0).any())
 
     def advance(self, seconds: float) -> float:
         n = int(round(seconds / self.model.opt.timestep))
@@ -144,6 +236,9 @@ class World:
             "grip_mode": self.mode.copy(),
             "grip_segment": self.grip_segment.copy(),
             "yaw": self.yaw.copy(),
+            "ring_seg": self.ring_seg.copy(),
+            "ring_prev": self.ring_prev.copy(),
+            "xfrc_applied": d.xfrc_applied.copy(),
         }
 
     def set_state(self, s: dict):
@@ -161,8 +256,14 @@ class World:
         m.eq_obj2id[:] = s["eq_obj2id"]
         self.set_bending(float(np.asarray(s["bend_scale"]).ravel()[0]))
         self.mode[:] = s["grip_mode"]
+        for a in range(2):
+            self._fingers(a, self.mode[a] == MODE_PINCH)
         self.grip_segment[:] = s["grip_segment"]
         self.yaw[:] = s["yaw"]
+        self.ring_seg[:] = s.get("ring_seg", -1)
+        self.ring_prev[:] = s.get("ring_prev", 0.0)
+        if "xfrc_applied" in s:
+            d.xfrc_applied[:] = s["xfrc_applied"]
         mujoco.mj_forward(m, d)
 
     # --- initial states -----------------------------------------------------------------
@@ -171,12 +272,20 @@ class World:
         for a in range(2):
             d.mocap_pos[ids.hand[a]] = M.HAND_HOME[a]
             d.mocap_quat[ids.hand[a]] = _yaw_quat(0.0)
+            self._fingers(a, False)
             self._park_cage(a)
         for e in range(2):
             d.mocap_pos[ids.lift[e]] = M.LIFT_PARK[e]
         self.yaw[:] = 0.0
         self.mode[:] = MODE_OPEN
         self.grip_segment[:] = -1
+        self.ring_seg[:] = -1
+        self._clear_ring_forces()
+
+    def _fingers(self, a: int, closed: bool):
+        w = M.FINGER_CLOSED if closed else M.FINGER_OPEN
+        for k, g in enumerate(self.ids.fingers[a]):
+            self.model.geom_pos[g, 1] = w if k == 0 else -w
 
     def _park_cage(self, a: int):
         d, ids = self.data, self.ids
@@ -236,7 +345,6 @@ class World:
         ranges = [r for r in ranges if r[0] >= 0] or [(M.N_SEG // 2 - 3, M.N_SEG // 2 + 3)]
         first = min(r[0] for r in ranges)
         last = max(r[1] for r in ranges)
-        guard = [first, last]            # the knot vertex nearest each end
         start = pts0[[0, -1]].copy()
         for e, v in enumerate((0, M.N_SEG)):
             d.mocap_pos[ids.lift[e]] = start[e]
@@ -413,12 +521,14 @@ class World:
             d.eq_active[e] = True
         self.mode[a] = MODE_PINCH
         self.grip_segment[a] = k
-        t += self.advance(0.05)
+        t += self.advance(0.03)        # the jaws draw the cable to their centre ...
+        self._fingers(a, True)         # ... and close on it
+        t += self.advance(0.03)
         return GraspResult(True, t, dist, k)
 
     def cage(self, arm, point, speed: float = DEFAULT_SPEED, approach: bool = True,
              check: bool = True) -> GraspResult:
-        """Close the cage (a loose tube, 3 mm clearance, 4 cm long, along the cable) around the
+        """Close the cage (a loose ring, 3 mm clearance, 2 cm long, along the cable) around the
         cable at `point`. The floor slides in flush with the table under the cable and the
         walls come down from above. Misses when no cable lies within GRASP_TOLERANCE, or
         when another strand lies inside the tube (the jaws would jam on it)."""
@@ -444,8 +554,9 @@ class World:
         # another strand inside the tube volume?
         Rz = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])
         loc = (P[:, :2] - target[:2]) @ Rz.T
-        inside = (np.abs(loc[:, 0]) < M.CAGE_LENGTH / 2 + 0.01) & \
-                 (np.abs(loc[:, 1]) < M.CAGE_INNER + M.CAGE_WALL) & \
+        # (what lies between the open jaws, along their width, when they close)
+        inside = (np.abs(loc[:, 0]) < M.CAGE_LENGTH / 2 + M.CABLE_RADIUS) & \
+                 (np.abs(loc[:, 1]) < M.FINGER_OPEN - M.FINGER_HALF) & \
                  (np.abs(P[:, 2] - target[2]) < M.CAGE_INNER + M.CAGE_WALL)
         idx = np.flatnonzero(inside)
         foreign = idx[np.abs(idx - (k + 0.5)) > 4]
@@ -470,6 +581,7 @@ class World:
         self.yaw[a] = yaw
         self.mode[a] = MODE_CAGE
         self.grip_segment[a] = k
+        self._start_ring(a, k)
         return GraspResult(True, t, dist, k)
 
     def release(self, arm) -> float:
@@ -480,6 +592,10 @@ class World:
             d.eq_active[e] = False
         if self.mode[a] == MODE_CAGE:
             self._park_cage(a)
+            self.ring_seg[a] = -1
+            if not (self.ring_seg >= 0).any():
+                self._clear_ring_forces()
+        self._fingers(a, False)
         self.mode[a] = MODE_OPEN
         self.grip_segment[a] = -1
         return self.advance(RELEASE_TIME)

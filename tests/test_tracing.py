@@ -1,0 +1,101 @@
+"""The analytic tracer on frames rendered at test time, in process and over the bus."""
+
+from __future__ import annotations
+
+import msgspec
+import numpy as np
+import pytest
+
+import schemas as s
+from services.tracing.tracer import Tracer
+from services.tracing.__main__ import trace as trace_request
+from tests.conftest import PY, spawn, stop, wait_services
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    """Rendered initial states with their labels (ground truth only labels the test)."""
+    from services.sensing.__main__ import frame_message
+    from services.world import truth as T
+    from services.world.camera import Camera
+    from services.world.world import World
+
+    w = World()
+    cam = Camera(w)
+    out = []
+    for tier, seed in ((1, 1_000_000), (2, 1_000_001), (1, 1_000_003)):
+        w.reset(tier, seed)
+        P = w.cable_points()
+        gt = T.ground_truth(P, project=cam.project, image_size=(cam.width, cam.height))
+        f = cam.render(seed=seed)
+        out.append((frame_message(seed, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "test"), gt, cam.project(P)))
+    cam.close()
+    return out
+
+
+def _request(frame, start, mode, boxes):
+    return s.TraceRequest(id="t:1", frame=frame, start=start, mode=mode,
+                          targets=[s.Box(cls="knot", box=tuple(b), score=1.0) for b in boxes])
+
+
+def test_certain_traces_reach_the_knot_nearest_the_endpoint(scenes):
+    tracer = Tracer()
+    certain = 0
+    for frame, gt, px in scenes:
+        boxes = [k.box_px for k in gt.knot_list]
+        # the true first knot from each end: the knot whose arc is nearest that end
+        first = [min(range(len(gt.knot_list)), key=lambda i: gt.knot_list[i].arc[0]),
+                 max(range(len(gt.knot_list)), key=lambda i: gt.knot_list[i].arc[1])]
+        for e, (uv, vis) in enumerate(zip(gt.endpoints_px, gt.endpoints_visible)):
+            if not vis:
+                continue
+            r = trace_request(tracer, _request(frame, uv, "knot", boxes))
+            assert r.status in ("TRACE_CERTAIN", "TRACE_UNCERTAIN")
+            if r.status == "TRACE_CERTAIN":
+                certain += 1
+                assert r.target == first[e], (e, r.target, first, r.reason)
+                assert r.paths[r.best][0] == pytest.approx(uv, abs=4)
+                assert 0.05 < r.length_m < 2.7
+    assert certain >= 3  # most traces on clean initial states are certain
+
+
+def test_endpoint_mode_stops_about_5_cm_down_the_cable(scenes):
+    tracer = Tracer()
+    frame, gt, px = scenes[0]
+    uv = gt.endpoints_px[0]
+    r = trace_request(tracer, _request(frame, uv, "endpoint", []))
+    assert r.status == "TRACE_CERTAIN", r.reason
+    assert 0.05 <= r.length_m < 0.06
+    end = np.asarray(r.paths[r.best][-1])
+    # it ended on the cable, near the true centre line about 5 cm from the end
+    assert np.min(np.linalg.norm(px - end, axis=1)) < 4.0
+    assert np.linalg.norm(end - np.asarray(uv)) > 10
+
+
+def test_start_off_the_cable_is_a_clear_result(scenes):
+    frame, gt, px = scenes[0]
+    far = next((u, v) for u in range(20, 620, 40) for v in range(20, 460, 40)
+               if np.min(np.linalg.norm(px - (u, v), axis=1)) > 40)
+    r = trace_request(Tracer(), _request(frame, far, "knot", [k.box_px for k in gt.knot_list]))
+    assert r.status == "TRACE_OFF_CABLE" and "no cable pixel" in r.reason and r.paths == []
+
+
+def test_tracing_service_over_the_bus_is_deterministic(scenes, router):
+    from services.bus import Bus
+
+    p = spawn([PY, "-m", "services.tracing", "--cell", "tr"], endpoint=router)
+    try:
+        with Bus(router, cell="tr", name="t") as bus:
+            wait_services(bus, ["tracing"], [p], timeout=60)
+            frame, gt, _ = scenes[1]
+            req = _request(frame, gt.endpoints_px[0], "knot", [k.box_px for k in gt.knot_list])
+            raw = []
+            bus.subscribe(bus.key("tracing", "rep"), lambda k, pl: raw.append(pl))
+            a = bus.call("tracing", msgspec.structs.replace(req, id="same:1"), timeout=30)
+            b = bus.call("tracing", msgspec.structs.replace(req, id="same:2"), timeout=30)
+            assert isinstance(a, s.TraceResult) and a.paths
+            # the same request gives the same reply, bit for bit (but for id and stamp)
+            same = lambda r: s.encode(msgspec.structs.replace(r, id="", stamp_ns=0))  # noqa: E731
+            assert same(a) == same(b)
+    finally:
+        assert stop(p) is not None
