@@ -1,7 +1,8 @@
 """Untangling is possible: tier-1 knots untied by cage-pinch dilations at ORACLE points.
 
     python bench/oracle_untangle.py [--seeds 50] [--start 1000000] [--tries 3] [--margin 0.10]
-                                    [--json FILE] [--rule tail|inside|swapped] [--only SEED ...]
+                                    [--json FILE] [--rule inside|tail|swapped] [--only SEED ...]
+                                    [--pull-scale 1.0]
 
 For each seed: reset the world to (tier 1, seed), take the oracle cage and pinch points of
 the knot from ground truth (services/world/truth.py), execute a CagePinchDilation with them
@@ -13,16 +14,20 @@ the tries per knot type, size and placement (knots.py assigns them per seed), th
 number of tries of the untied ones, and each try's failure evidence: grasp misses (pinch,
 cage), refusals, knot tightened (its arc got shorter), cable off the workspace.
 
-`--rule swapped` exchanges cage and pinch (the control SIM-NOTES mentions); `--rule inside`
-cages just inside the knot beyond the entry crossing (truth.oracle_points(rule="inside")).
+`--rule inside` (default) cages just inside the knot beyond the entry crossing
+(truth.oracle_points(rule="inside")); `--rule tail` cages on the tail; `--rule swapped`
+exchanges the tail rule's cage and pinch (the control SIM-NOTES mentions).
 
-Findings so far (tier 1, seeds 1000008-1000010, primitive as of this writing): 0 of 3 untied;
-every grasp closed, but the cage loses the cable: (1) lifting a caged cable at the
-primitive's 0.4 m/s leaves it on the table (kept at 0.1-0.2 m/s, lost at 0.3-0.4 m/s), (2)
-the wrist oscillation (0.35 rad, 3 Hz) of the 4 cm cage tube throws the cable out within
-15 cm of pull even at 0.1 m/s (kept for 50 cm without it). Also 24 of the 50 seeds place the
-knot where no arm pairing reaches both points (one arm's reach only), and "middle" knots
-have >= 1.0 m tails from either end, beyond the grippers' 1.05 m maximum separation.
+Procedure per dilation: when no left/right pairing reaches both oracle points, first an
+Exposure (not counted as a dilation, at most 2 in a row): pinch the cable 5 cm beyond the
+knot's arc on the standing side and pull it so that the knot's centre lands near (0, -0.05),
+the middle of the bimanual region (the paper: "we do this also for unreachable knots").
+Then the CagePinchDilation at 0.4 m/s with the paper's wrist motion; separation
+`--pull-scale` x tail + `--margin`, capped at 1.05 m. Robot time per seed: all primitives.
+
+History: with the thin-walled tube cage, 0 of 3 untied (the cage lost the cable at 0.3-0.4
+m/s and under the wrist motion; 24/50 seeds out of bimanual reach). The cage is now a ring
+(model.CAGE_SLICES) that cannot lose the cable; see the lead's notes for the numbers.
 One process, one core; about 10-25 s of wall time per seed.
 """
 from __future__ import annotations
@@ -69,7 +74,7 @@ def _pairing_reaches(cage, pinch) -> bool:
                for a, b in (("left", "right"), ("right", "left")))
 
 
-def exposure_command(P: np.ndarray, ki, seed: int, k: int):
+def exposure_command(P: np.ndarray, ki, seed: int, k: int, minimal: bool = False):
     """The exposure for a knot no arm pairing reaches: grasp the cable EXPOSE_OFFSET beyond
     the knot's arc on the standing side (away from the free end it is untied from, so the
     tail trails behind), at the first point clear of other strands, and pull it so that the
@@ -84,7 +89,14 @@ def exposure_command(P: np.ndarray, ki, seed: int, k: int):
     g = TR._at(P, s)
     centre = P[i0:i1 + 1].mean(0)
     shift = EXPOSE_CENTRE - centre[:2]
-    for f in np.linspace(1.0, 0.3, 8):
+    fs = np.linspace(1.0, 0.3, 8)
+    if minimal:     # drag the knot no farther than needed for a pairing to reach it (+5 cm)
+        o = ki.oracle
+        u = shift / max(np.linalg.norm(shift), 1e-9)
+        ok = [f for f in np.linspace(0.1, 1.0, 19)
+              if _pairing_reaches(o.cage + [*(f * shift + 0.05 * u), 0], o.pinch + [*(f * shift + 0.05 * u), 0])]
+        fs = [min(ok[0], 1.0)] + list(fs) if ok else fs
+    for f in fs:
         t = np.array([*(g[:2] + f * shift), 0.02])
         for arm in ("left", "right"):
             if PR.reachable(arm, g) and PR.reachable(arm, t) and \
@@ -95,7 +107,7 @@ def exposure_command(P: np.ndarray, ki, seed: int, k: int):
 
 
 def run_seed(world: World, seed: int, tries: int, margin: float, rule: str = "inside",
-             pull_scale: float = 1.0, max_exposures: int = 2) -> dict:
+             pull_scale: float = 1.0, max_exposures: int = 2, minimal_exposure: bool = False) -> dict:
     t0 = time.perf_counter()
     info = world.reset(1, seed)
     spec = info.knots[0]
@@ -114,7 +126,7 @@ def run_seed(world: World, seed: int, tries: int, margin: float, rule: str = "in
         n_exp = 0
         while ki is not None and not _pairing_reaches(ki.oracle.cage, ki.oracle.pinch) \
                 and n_exp < max_exposures:
-            cmd = exposure_command(world.cable_points(), ki, seed, len(rec["exposures"]))
+            cmd = exposure_command(world.cable_points(), ki, seed, len(rec["exposures"]), minimal_exposure)
             if cmd is None:
                 break
             res = PR.execute(world, cmd)
@@ -204,6 +216,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tries", type=int, default=3)
     ap.add_argument("--margin", type=float, default=0.10, help="m of pull beyond the traced tail length")
     ap.add_argument("--rule", choices=["tail", "inside", "swapped"], default="inside")
+    ap.add_argument("--minimal-exposure", action="store_true",
+                    help="drag an unreachable knot only as far as a pairing needs (+5 cm), not to the middle")
     ap.add_argument("--pull-scale", type=float, default=1.0, help="separation = scale * tail + margin")
     ap.add_argument("--json", type=Path, help="write every seed's record here (JSON lines)")
     ap.add_argument("--quiet", action="store_true")
@@ -214,7 +228,7 @@ def main(argv=None) -> int:
     fh = a.json.open("w") if a.json else None
     seeds = a.only or range(a.start, a.start + a.seeds)
     for seed in seeds:
-        r = run_seed(world, seed, a.tries, a.margin, a.rule, a.pull_scale)
+        r = run_seed(world, seed, a.tries, a.margin, a.rule, a.pull_scale, minimal_exposure=a.minimal_exposure)
         recs.append(r)
         if fh:
             fh.write(json.dumps(r) + "\n")

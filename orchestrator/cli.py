@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     from services.detection import train as train_detection
 
     train_detection.add_args(ts.add_parser("detection", help="the endpoint and knot detector"))
+    from services.cagepinch import train as train_cagepinch
+
+    train_cagepinch.add_args(ts.add_parser("cagepinch", help="the cage-pinch ensemble"))
     return p
 
 
@@ -73,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
         from services.detection import train as train_detection
 
         return train_detection.run(args)
+    if args.cmd == "train" and args.train_what == "cagepinch":
+        from services.cagepinch import train as train_cagepinch
+
+        return train_cagepinch.run(args)
     raise AssertionError(args.cmd)
 
 

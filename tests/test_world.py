@@ -154,6 +154,69 @@ def test_cage_lets_the_cable_slide(world, flat):
     assert abs(s1 - s0) > 0.03, (s0, s1)                     # ... but slid through it
 
 
+def _cage_straight(world, flat):
+    world.set_state(flat)
+    P = world.cable_points()
+    arm = 0 if P[70, 0] < 0 else 1
+    i = _straight_vertex(P, arm)
+    g = world.cage(arm, P[i, :2])
+    assert g.success, g
+    return arm, g
+
+
+def test_caged_cable_lifted_and_pulled_fast_with_the_wrist_motion_stays_and_slides(world, flat):
+    # the ring cage at YuMi speed (0.4 m/s) with the paper's wrist motion (0.35 rad, 3 Hz):
+    # the thin-walled tube lost the cable here within 5 cm
+    arm, g = _cage_straight(world, flat)
+    hand, yaw = world.hand_pose(arm)
+    world.move(arm, hand + [0, 0, 0.036], speed=0.4)
+    assert world.cable_points()[g.segment, 2] > 0.02                  # lifted
+    s0 = _arc_at(world)
+    axis = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    hand, _ = world.hand_pose(arm)
+    target = hand + 0.25 * axis
+    if not reachable(arm, target):
+        target = hand - 0.25 * axis
+    world.move(arm, target, speed=0.4, wrist_amp=0.35, wrist_hz=3.0)
+    d, k, _, c = world.nearest_cable_point(world.hand_pose(arm)[0])
+    assert world.cage_holds(arm) and (world.ring_seg[arm] >= 0).all()
+    assert d < M.CAGE_INNER + 0.002                                   # still in the cage
+    assert c[2] > 0.02                                                # still lifted
+    assert abs(_arc_at(world) - s0) > 0.05                            # and slid through it
+    world.release(arm)
+    assert not world.cage_holds(arm)
+    assert np.abs(world.data.xfrc_applied).max() == 0.0
+
+
+def test_the_free_end_slides_out_of_the_cage(world, flat):
+    world.set_state(flat)
+    P = world.cable_points()
+    arm = 0 if P[4, 0] < 0 else 1
+    g = world.cage(arm, P[4, :2], check=False)
+    assert g.success, g
+    hand, _ = world.hand_pose(arm)
+    away = (P[4] - P[0]) / np.linalg.norm(P[4] - P[0])     # pull away from the end
+    world.move(arm, hand + [0, 0, 0.03], speed=0.4, check=False)
+    world.move(arm, world.hand_pose(arm)[0] + 0.25 * away, speed=0.4, check=False)
+    world.advance(0.3)
+    assert not world.cage_holds(arm)                       # the end has passed the rings
+    assert world.cable_points()[:, 2].max() < 0.02         # and the cable lies on the table
+    world.release(arm)
+
+
+def test_state_roundtrip_while_caged(world, flat):
+    arm, g = _cage_straight(world, flat)
+    hand, _ = world.hand_pose(arm)
+    world.move(arm, hand + [0, 0, 0.03], speed=0.4)
+    s = world.get_state()
+    world.move(arm, hand + [0, 0.05, 0.03], speed=0.4, check=False)
+    a = world.cable_points()
+    world.set_state(s)
+    world.move(arm, hand + [0, 0.05, 0.03], speed=0.4, check=False)
+    assert np.array_equal(a, world.cable_points())
+    world.release(arm)
+
+
 def _arc_at(world):
     """Arc length along the cable of the point nearest the gripper's centre."""
     d, k, t, _ = world.nearest_cable_point(world.hand_pose(0 if world.mode[0] else 1)[0])

@@ -83,7 +83,7 @@ def label(world, cam) -> tuple[dict, object]:
         eps.append({"px": list(px), "visible": bool(vis), "box": [px[0] - h, px[1] - h, px[0] + h, px[1] + h]})
     knots = []
     for ki, kt in zip(tr.knot_list, gt.knot_list):
-        knots.append({"box": list(kt.box_px), "kind": kt.kind, "cage_px": list(kt.cage_px), "pinch_px": list(kt.pinch_px),
+        knots.append({"box": list(kt.box_px), "arc": [int(ki.arc[0]), int(ki.arc[1])], "kind": kt.kind, "cage_px": list(kt.cage_px), "pinch_px": list(kt.pinch_px),
                       "cage": list(kt.cage), "pinch": list(kt.pinch), "endpoint": ki.endpoint,
                       "adjacent": list(ki.adjacent), "tail_length_m": ki.tail_length_m,
                       "oracle": ki.oracle is not None})
@@ -120,8 +120,11 @@ def make_chain(args: tuple[int, int, int, int, int]) -> list[dict]:
                         "camera_pose": np.asarray(f.world_from_camera).tolist(),
                         "cable": np.round(world.cable_points(), 6).tolist(), **lab})
         if k + 1 < states:
-            cmd = random_primitive(world, tr, rng)
-            res = execute(world, cmd)
+            for _ in range(6):  # a refused command moves nothing: draw another
+                cmd = random_primitive(world, tr, rng)
+                res = execute(world, cmd)
+                if res.status == "ok":
+                    break
             after = f"{cmd.__struct_config__.tag}:{res.status}"
     cam.close()
     return out

@@ -47,16 +47,13 @@ knot to endpoint 1 (a single knot to both). Seen from its endpoint e:
    the entry visit; a dilation must pull the grippers at least that far apart (plus margin)
    for the free end to come out.
 
-Measured in the simulator so far (bench/oracle_untangle.py and the notes in its docstring):
-with the motion primitive as it stands the cage loses the cable (at 0.4 m/s the cage floor
-passes under the cable during the lift; the +-0.35 rad wrist oscillation of the 4 cm cage
-throws the cable out during the pull even at 0.1 m/s), so no rule has been validated by
-execution yet. With the cage kept on the cable (0.1 m/s, no wrist oscillation) on one
-overhand (tier 1 seed 1000008), the tail rule slid the knot ~8 vertices AWAY from the free
-end per try (tail 0.43 -> 0.58 -> 0.61 m), while rule="inside" (cage just inside the knot
-beyond the entry crossing) consumed the tail into a dilated loop (tail 0.43 -> 0.17 m, arc 29
--> 46 vertices) as the paper describes, without untying in three tries. Treat the default
-as provisional until the execution check passes.
+Measured in the simulator (bench/oracle_untangle.py): with the thin-walled tube cage the
+cage lost the cable, so no rule could be validated. With the ring cage (model.CAGE_SLICES)
+rule="inside" (cage just inside the knot beyond the entry crossing, the paper's wording read
+literally) draws the tail into the dilated loop and unties figure-8s in one dilation; the
+tail rule slides the knot away from the free end. rule="inside" is the one the oracle bench
+uses; the default here stays "tail" for the labels and tests that rely on it, until the
+bench settles which the labels should follow.
 
 When no clear point exists within the search, the point of largest clearance is used and
 `Oracle.cage_clearance` / `pinch_clearance` say how much room there is.

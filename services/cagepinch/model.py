@@ -1,0 +1,134 @@
+"""The cage-pinch network: an ensemble of fully convolutional networks on a knot crop.
+
+Input, a square crop around the knot box resized to CROP x CROP, three channels: intensity,
+height above the table (from depth), and a Gaussian heatmap of the trace's incoming segment
+(which breaks the symmetry between the cage and the pinch point). Output: a cage and a pinch
+heatmap (sigmoid). The ensemble is combined by the pixelwise minimum (the paper's worst case);
+the argmax of each gives the point; max(cage) x max(pinch) below kappa is NETWORK_UNCERTAIN.
+
+The paper uses a ResNet-34 FCN (21 M parameters); this is a residual U-Net of about 0.5 M
+parameters, which runs three times (the ensemble) well inside the latency budget on one CPU
+thread.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch import nn
+
+from services.nets import UNetLite
+
+CROP = 96
+TAIL_SIGMA_PX = 2.0  # the incoming segment's Gaussian, in crop pixels
+WEIGHTS = Path(__file__).resolve().parent / "weights" / "cagepinch.pt"
+PAPER_KAPPA = 0.35
+
+
+@dataclass
+class CropGeometry:
+    """Where a crop sits in the frame: crop pixel = (frame pixel - origin) * scale."""
+
+    x0: float
+    y0: float
+    size: float  # side of the square in frame pixels
+
+    @property
+    def scale(self) -> float:
+        return CROP / self.size
+
+    def to_crop(self, uv) -> np.ndarray:
+        return (np.asarray(uv, float) - [self.x0, self.y0]) * self.scale
+
+    def to_frame(self, uv) -> np.ndarray:
+        return np.asarray(uv, float) / self.scale + [self.x0, self.y0]
+
+
+def crop_geometry(box, pad: float = 0.15, min_size: float = 40.0) -> CropGeometry:
+    x0, y0, x1, y1 = box
+    side = max(x1 - x0, y1 - y0, min_size) * (1 + 2 * pad)
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    return CropGeometry(cx - side / 2, cy - side / 2, side)
+
+
+def crop_input(rgb: np.ndarray, depth: np.ndarray, g: CropGeometry, tail_px) -> np.ndarray:
+    """3 x CROP x CROP float32: intensity, height above the table, the trace tail's heatmap."""
+    A = np.array([[g.scale, 0, -g.x0 * g.scale], [0, g.scale, -g.y0 * g.scale]], np.float32)
+    grey = rgb.astype(np.float32).mean(2) / 255.0
+    grey_c = cv2.warpAffine(grey, A, (CROP, CROP), flags=cv2.INTER_AREA, borderValue=float(np.median(grey)))
+    valid = depth > 0
+    table = float(np.median(depth[valid])) if valid.any() else 0.0
+    height = np.where(valid, (table - depth) / 0.05, 0.0).astype(np.float32)
+    height_c = cv2.warpAffine(height, A, (CROP, CROP), flags=cv2.INTER_NEAREST, borderValue=0.0)
+    tail = np.zeros((CROP, CROP), np.float32)
+    pts = g.to_crop(tail_px) if len(tail_px) else np.zeros((0, 2))
+    if len(pts) >= 2:
+        cv2.polylines(tail, [np.round(pts * 4).astype(np.int32)], False, 1.0, 1, cv2.LINE_AA, shift=2)
+    elif len(pts) == 1:
+        cv2.circle(tail, tuple(int(round(c)) for c in pts[0]), 1, 1.0, -1)
+    tail = cv2.GaussianBlur(tail, (0, 0), TAIL_SIGMA_PX)
+    tail /= max(float(tail.max()), 1e-6)
+    return np.stack([(grey_c - 0.25) / 0.25, np.clip(height_c, -1, 4), tail]).astype(np.float32)
+
+
+class CagePinchFCN(nn.Module):
+    def __init__(self, widths=(16, 32, 64, 96), dec_ch: int = 24):
+        super().__init__()
+        self.widths, self.dec_ch = tuple(widths), dec_ch
+        self.body = UNetLite(3, self.widths, out_stride=1, dec_ch=dec_ch)
+        self.head = nn.Conv2d(dec_ch, 2, 1)  # cage, pinch logits
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.head(self.body(x))
+
+
+@dataclass
+class EnsembleOutput:
+    cage: tuple[float, float]  # crop pixels
+    pinch: tuple[float, float]
+    cage_score: float
+    pinch_score: float
+    heatmaps: np.ndarray  # 2 x CROP x CROP, the pixelwise minimum over the ensemble
+
+
+class Ensemble:
+    def __init__(self, members: list[CagePinchFCN], kappa: float = PAPER_KAPPA, meta: dict | None = None):
+        self.members = members
+        self.kappa = kappa
+        self.meta = meta or {}
+
+    @torch.inference_mode()
+    def __call__(self, x: np.ndarray, members: int | None = None) -> EnsembleOutput:
+        t = torch.from_numpy(x)[None]
+        maps = [torch.sigmoid(m(t))[0] for m in self.members[: members or len(self.members)]]
+        h = torch.stack(maps).min(0).values.numpy()  # the worst case over the ensemble
+        pts, scores = [], []
+        for c in range(2):
+            iy, ix = np.unravel_index(int(np.argmax(h[c])), h[c].shape)
+            pts.append((float(ix), float(iy)))
+            scores.append(float(h[c, iy, ix]))
+        return EnsembleOutput(pts[0], pts[1], scores[0], scores[1], h)
+
+
+def save(members: list[CagePinchFCN], path: Path, kappa: float, meta: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"widths": members[0].widths, "dec_ch": members[0].dec_ch, "kappa": kappa,
+                "members": [m.state_dict() for m in members], "meta": json.dumps(meta)}, path)
+
+
+def load(path: Path = WEIGHTS) -> Ensemble:
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no cage-pinch weights (train them with `sgtm train cagepinch`)")
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    members = []
+    for sd in ck["members"]:
+        m = CagePinchFCN(tuple(ck["widths"]), ck["dec_ch"])
+        m.load_state_dict(sd)
+        m.eval()
+        members.append(m)
+    return Ensemble(members, float(ck["kappa"]), json.loads(ck.get("meta", "{}")))

@@ -1,0 +1,190 @@
+"""`sgtm train cagepinch --data DIR`: train the three-member cage-pinch ensemble on knot crops
+from `sgtm datagen` frames (labels: the world's oracle cage and pinch points), calibrate kappa
+on held-out crops, save the weights the cagepinch service loads.
+
+Augmentations as in the paper: rotation, flip, shear, and distractor cable segments drawn
+into the crop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from services.cagepinch import model as C
+from services.detection.train import load_split, read_frame
+from services.nets import set_threads
+
+TARGET_SIGMA = 2.0  # crop pixels
+TAIL_VERTICES = 10  # the incoming segment: this many centre-line vertices before the knot
+GOOD_PX = 8.0  # a point this close to the oracle's (frame pixels at 640 width) counts as right
+
+
+def knot_examples(samples: list[dict]) -> list[dict]:
+    """One example per knot that has an oracle: frame, box, incoming tail, target points."""
+    out = []
+    for s in samples:
+        cl = np.asarray(s["centerline"], float)
+        for k in s["knots"]:
+            if not k.get("oracle") or k.get("endpoint") is None or "arc" not in k:
+                continue
+            a0, a1 = k["arc"]
+            if k["endpoint"] == 0:
+                tail = cl[max(0, a0 - TAIL_VERTICES): a0 + 1]
+            else:
+                tail = cl[a1: a1 + TAIL_VERTICES + 1][::-1]
+            out.append({"sample": s, "box": k["box"], "tail": tail, "cage": k["cage_px"], "pinch": k["pinch_px"]})
+    return out
+
+
+def gaussian(p, size=C.CROP, sigma=TARGET_SIGMA) -> np.ndarray:
+    ys, xs = np.mgrid[0:size, 0:size]
+    return np.exp(-((xs - p[0]) ** 2 + (ys - p[1]) ** 2) / (2 * sigma**2)).astype(np.float32)
+
+
+def example_tensors(ex: dict, rng: np.random.Generator | None):
+    rgb, depth = read_frame(ex["sample"])
+    g = C.crop_geometry(ex["box"])
+    if rng is not None:  # jitter the crop itself: the detector's boxes are not exact
+        j = g.size * 0.08
+        g = C.CropGeometry(g.x0 + rng.uniform(-j, j), g.y0 + rng.uniform(-j, j), g.size * rng.uniform(0.9, 1.15))
+    x = C.crop_input(rgb, depth, g, ex["tail"])
+    cage, pinch = g.to_crop(ex["cage"]), g.to_crop(ex["pinch"])
+    if rng is not None:
+        x, cage, pinch = augment(x, cage, pinch, rng)
+    y = np.stack([gaussian(cage), gaussian(pinch)])
+    return x, y, cage, pinch, g
+
+
+def augment(x: np.ndarray, cage: np.ndarray, pinch: np.ndarray, rng: np.random.Generator):
+    n = C.CROP
+    ang = rng.uniform(-180, 180)
+    sh = rng.uniform(-0.15, 0.15)
+    A = cv2.getRotationMatrix2D((n / 2, n / 2), ang, 1.0)
+    A = np.vstack([A, [0, 0, 1]]) @ np.array([[1, sh, -sh * n / 2], [0, 1, 0], [0, 0, 1]])
+    if rng.random() < 0.5:
+        A = np.array([[-1, 0, n - 1], [0, 1, 0], [0, 0, 1]]) @ A
+    out = np.stack([cv2.warpAffine(c, A[:2], (n, n), flags=cv2.INTER_LINEAR, borderValue=float(np.median(c))) for c in x])
+    tp = lambda p: (A @ np.r_[p, 1.0])[:2]  # noqa: E731
+    cage, pinch = tp(cage), tp(pinch)
+    # distractor cable segments, kept off the two labelled points
+    for _ in range(int(rng.integers(0, 3))):
+        pts = np.cumsum(rng.normal(0, 6, (12, 2)), 0) + rng.uniform(0, n, 2)
+        if min(np.linalg.norm(pts - cage, axis=1).min(), np.linalg.norm(pts - pinch, axis=1).min()) < 8:
+            continue
+        canvas = np.zeros((n, n), np.float32)
+        cv2.polylines(canvas, [np.round(pts).astype(np.int32)], False, 1.0, 1, cv2.LINE_AA)
+        out[0] = np.maximum(out[0], canvas * out[0].max())
+        out[1] = np.maximum(out[1], canvas * 0.15)
+    out[0] = out[0] * rng.uniform(0.8, 1.2) + rng.uniform(-0.3, 0.3)
+    return out.astype(np.float32), cage, pinch
+
+
+def predict(ens: C.Ensemble, ex: dict, members: int | None = None):
+    x, _, cage, pinch, g = example_tensors(ex, None)
+    o = ens(x, members)
+    return o, g
+
+
+def errors_px(ens: C.Ensemble, exs: list[dict], members: int | None = None) -> list[tuple[float, float, float]]:
+    """(cage error, pinch error, score) per example, in frame pixels."""
+    out = []
+    for ex in exs:
+        o, g = predict(ens, ex, members)
+        ce = float(np.linalg.norm(g.to_frame(o.cage) - ex["cage"]))
+        pe = float(np.linalg.norm(g.to_frame(o.pinch) - ex["pinch"]))
+        out.append((ce, pe, o.cage_score * o.pinch_score))
+    return out
+
+
+def calibrate_kappa(errs, width: int = 640, target: float = 0.9) -> float:
+    """The smallest kappa at which the certain predictions are right (both points within
+    GOOD_PX) at least `target` of the time on held-out crops; 1.0 if none is."""
+    good = np.array([max(c, p) <= GOOD_PX * width / 640 for c, p, _ in errs])
+    score = np.array([s for _, _, s in errs])
+    for kappa in np.linspace(0.0, 0.99, 100):
+        sel = score >= kappa
+        if sel.sum() >= 5 and good[sel].mean() >= target:
+            return float(round(kappa, 2))
+    return 1.0
+
+
+def train_member(exs, steps: int, batch: int, lr: float, seed: int, label: str) -> C.CagePinchFCN:
+    from tqdm import tqdm
+
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    net = C.CagePinchFCN()
+    opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
+    warm = max(1, steps // 20)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: min(1.0, (k + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(k, steps) / steps)))
+    bar = tqdm(range(steps), desc=f"train cagepinch {label}", unit="step", file=sys.stderr)
+    ema = None
+    for _ in bar:
+        xs, ys = zip(*[example_tensors(exs[i], rng)[:2] for i in rng.integers(0, len(exs), batch)])
+        x, y = torch.from_numpy(np.stack(xs)), torch.from_numpy(np.stack(ys))
+        net.train()
+        logits = net(x)
+        # positives are rare: weight the Gaussian targets up
+        loss = F.binary_cross_entropy_with_logits(logits, y, pos_weight=torch.tensor(50.0))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
+        bar.set_postfix(loss=f"{ema:.4f}")
+    net.eval()
+    return net
+
+
+def train(data: str, val: str | None, out: Path, steps: int, batch: int, lr: float, seed: int, members: int, threads: int) -> dict:
+    set_threads(threads)
+    t0 = time.time()
+    tr = load_split(data)
+    va = load_split(val) if val else [s for s in tr if s["seed"] % 10 == 9]
+    if not val:
+        tr = [s for s in tr if s["seed"] % 10 != 9]
+    tr_ex, va_ex = knot_examples(tr), knot_examples(va)
+    if not tr_ex:
+        raise FileNotFoundError(f"{data}: no knots with oracle points to train on")
+    nets = [train_member(tr_ex, steps, batch, lr, seed + 1000 * i, f"{i + 1}/{members}") for i in range(members)]
+    ens = C.Ensemble(nets, C.PAPER_KAPPA)
+    errs = errors_px(ens, va_ex) if va_ex else []
+    kappa_cal = calibrate_kappa(errs) if errs else C.PAPER_KAPPA
+    meta = {"train_knots": len(tr_ex), "val_knots": len(va_ex), "steps": steps, "batch": batch, "seed": seed,
+            "members": members, "seconds": round(time.time() - t0), "kappa_paper": C.PAPER_KAPPA, "kappa_calibrated": kappa_cal,
+            "val_cage_px_median": float(np.median([e[0] for e in errs])) if errs else None,
+            "val_pinch_px_median": float(np.median([e[1] for e in errs])) if errs else None}
+    C.save(nets, out, C.PAPER_KAPPA, meta)
+    print(json.dumps(meta, indent=2))
+    return meta
+
+
+def add_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True)
+    p.add_argument("--val", default=None)
+    p.add_argument("--out", default=str(C.WEIGHTS))
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--members", type=int, default=3)
+    p.add_argument("--threads", type=int, default=2)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        train(args.data, args.val, Path(args.out), args.steps, args.batch, args.lr, args.seed, args.members, args.threads)
+    except FileNotFoundError as e:
+        print(f"sgtm train cagepinch: {e}", file=sys.stderr)
+        return 2
+    return 0

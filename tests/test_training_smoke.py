@@ -1,0 +1,65 @@
+"""A tiny run of the whole perception data and training path: datagen on two world seeds,
+a few detector steps, one step of a two-member cage-pinch ensemble; the weights load and
+answer. (Full training: `sgtm train ...`, out of the default test run.)"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+from tests.conftest import PY, REPO
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    out = tmp_path_factory.mktemp("data")
+    # seeds 8 and 9: one for training, one (seed % 10 == 9) held out
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "datagen", "--n", "4", "--seed", "8", "--out", str(out),
+                        "--states-per-seed", "1", "--renders-per-state", "2"], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    return out
+
+
+def test_datagen_writes_coco_and_labels(tiny_data):
+    coco = json.loads((tiny_data / "annotations.json").read_text())
+    labels = [json.loads(x) for x in (tiny_data / "labels.jsonl").read_text().splitlines()]
+    assert len(coco["images"]) == len(labels) == 4
+    assert {c["name"] for c in coco["categories"]} == {"endpoint", "knot"}
+    assert any(a["category_id"] == 2 for a in coco["annotations"])
+    s = labels[0]
+    assert s["seed"] < 1_000_000 and len(s["centerline"]) == 141 and s["knots"][0]["kind"] in ("overhand", "figure8")
+    assert (tiny_data / s["image"]).exists() and (tiny_data / s["depth"]).exists()
+
+
+def test_datagen_refuses_evaluation_seeds(tmp_path):
+    # two world seeds from 999999: the second would be an evaluation seed
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "datagen", "--n", "4", "--seed", "999999", "--out", str(tmp_path),
+                        "--states-per-seed", "1", "--renders-per-state", "1"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "below 1,000,000" in p.stderr
+
+
+def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
+    from services.cagepinch import model as C
+    from services.detection import model as D
+    from services.detection.train import read_frame
+
+    det = tmp_path / "det.pt"
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "detection", "--data", str(tiny_data), "--steps", "2",
+                        "--batch", "2", "--crop", "128", "--out", str(det)], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    model, calib, meta = D.load(det)
+    assert meta["steps"] == 2 and "val_at_0.99" in meta
+    cp = tmp_path / "cp.pt"
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "cagepinch", "--data", str(tiny_data), "--steps", "1",
+                        "--batch", "2", "--members", "2", "--out", str(cp)], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    ens = C.load(cp)
+    assert len(ens.members) == 2 and ens.kappa == C.PAPER_KAPPA
+    s = json.loads((tiny_data / "labels.jsonl").read_text().splitlines()[0])
+    rgb, depth = read_frame(s | {"_root": str(tiny_data)})
+    k = s["knots"][0]
+    o = ens(C.crop_input(rgb, depth, C.crop_geometry(k["box"]), np.asarray(s["centerline"])[:5]))
+    assert o.heatmaps.shape == (2, C.CROP, C.CROP) and 0.0 <= o.cage_score <= 1.0
