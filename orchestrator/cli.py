@@ -41,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     from services.cagepinch import train as train_cagepinch
 
     train_cagepinch.add_args(ts.add_parser("cagepinch", help="the cage-pinch ensemble"))
+    from orchestrator import eval_perception
+
+    eval_perception.add_parser(sub)
     return p
 
 
@@ -80,6 +83,10 @@ def main(argv: list[str] | None = None) -> int:
         from services.cagepinch import train as train_cagepinch
 
         return train_cagepinch.run(args)
+    if args.cmd == "eval" and args.eval_what == "perception":
+        from orchestrator import eval_perception
+
+        return eval_perception.run(args)
     raise AssertionError(args.cmd)
 
 

@@ -33,7 +33,7 @@ import numpy as np
 TRAIN_SEED_LIMIT = 1_000_000
 ENDPOINT_BOX_PX = 20.0  # endpoint boxes at 640 px width (scaled with the frame)
 STATES_PER_SEED = 3  # the initial state and two after random primitives
-RENDERS_PER_STATE = 2  # frames of each state, under other lighting and noise
+RENDERS_PER_STATE = 4  # frames of each state, under other lighting and noise (rendering is cheap)
 
 
 def _jsonable(o):

@@ -1,0 +1,347 @@
+"""`sgtm eval perception --n N --seed S [--json]`: the perception services against the world's
+ground truth, on freshly generated held-out states (world seeds from 1,000,000 up, never
+trained on).
+
+The services run as their own processes on a bus of their own, all at once, and every figure
+goes through it: detection precision and recall at the operating threshold (an endpoint is
+found when a box centre lies within 10 px at 640x480, a knot at IoU 0.5), the share of boxes
+scored 0.99 or more that are true, the tracer's certain share and correctness in both modes,
+the cage-pinch pixel errors and certain share, the untie rate of the predicted points executed
+in the simulated world beside that of the oracle points on the same knots, and the latency of
+each service and of one whole perception step. Evaluation reads the ground truth; the
+services never do.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from schemas import messages as m
+
+EVAL_SEED_START = 1_000_000
+ENDPOINT_MATCH_PX = 10.0
+KNOT_IOU = 0.5
+ENDPOINT_TRACE_OK_PX = 6.0
+
+
+@dataclass
+class Scene:
+    tier: int
+    seed: int
+    frame: m.CameraFrame
+    truth: m.GroundTruth
+    analysis: object  # services.world.truth.Truth
+    centerline_px: np.ndarray
+    state: dict
+
+
+def make_scenes(n: int, seed: int, width: int, height: int, during: float = 0.5):
+    """`n` held-out states: initial states of every tier and, for a share `during`, the state
+    after one random primitive (as met during untangling)."""
+    from tqdm import tqdm
+
+    from services.motion.primitives import execute
+    from services.sensing.__main__ import frame_message
+    from services.world import truth as T
+    from services.world.camera import Camera
+    from services.world.datagen import random_primitive
+    from services.world.world import World
+
+    if seed < EVAL_SEED_START:
+        raise ValueError(f"evaluation uses world seeds from {EVAL_SEED_START:,} up (below are training seeds)")
+    world = World()
+    cam = Camera(world, width, height)
+    rng = np.random.default_rng([seed, 11])
+    out = []
+    for i in tqdm(range(n), desc="held-out states", unit="state", file=sys.stderr):
+        tier, s = i % 3 + 1, seed + i
+        world.reset(tier, s)
+        if rng.random() < during:
+            execute(world, random_primitive(world, T.analyse(world.cable_points()), rng))
+        P = world.cable_points()
+        tr = T.analyse(P)
+        gt = T.ground_truth(P, project=cam.project, image_size=(width, height), truth=tr)
+        f = cam.render(seed=s)
+        out.append(Scene(tier, s, frame_message(i, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco"),
+                         gt, tr, cam.project(P), world.get_state()))
+    cam.close()
+    return out
+
+
+def iou(a, b) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - ix * iy
+    return ix * iy / u if u > 0 else 0.0
+
+
+def centre(b):
+    return ((b[0] + b[2]) / 2, (b[1] + b[3]) / 2)
+
+
+@dataclass
+class Tally:
+    tp: int = 0
+    fp: int = 0
+    found: int = 0
+    truth: int = 0
+    hi_true: int = 0  # boxes scored >= 0.99
+    hi_all: int = 0
+
+    def precision(self):
+        return self.tp / max(1, self.tp + self.fp)
+
+    def recall(self):
+        return self.found / max(1, self.truth)
+
+
+@dataclass
+class Results:
+    endpoint: Tally = field(default_factory=Tally)
+    knot: Tally = field(default_factory=Tally)
+    traces: list = field(default_factory=list)  # (certain, correct)
+    endpoint_traces: list = field(default_factory=list)
+    cage_err: list = field(default_factory=list)
+    pinch_err: list = field(default_factory=list)
+    cp_certain: list = field(default_factory=list)
+    untie_pred: list = field(default_factory=list)
+    untie_oracle: list = field(default_factory=list)
+    latency: dict = field(default_factory=lambda: {"detection": [], "tracing": [], "cagepinch": [], "step": []})
+
+
+def match_detections(boxes: list[m.Box], sc: Scene, width: int, res: Results):
+    """Count detections against the truth; return {truth endpoint index: box}, {truth knot index: box}."""
+    eps = [(i, p) for i, (p, v) in enumerate(zip(sc.truth.endpoints_px, sc.truth.endpoints_visible)) if v]
+    kn = list(enumerate(k.box_px for k in sc.truth.knot_list))
+    got_e, got_k = {}, {}
+    for b in sorted(boxes, key=lambda b: -b.score):
+        if b.cls == "endpoint":
+            tally, cands = res.endpoint, [(i, p) for i, p in eps if i not in got_e]
+            best = min(cands, key=lambda ip: math.dist(centre(b.box), ip[1]), default=None)
+            ok = best is not None and math.dist(centre(b.box), best[1]) <= ENDPOINT_MATCH_PX * width / 640
+            if ok:
+                got_e[best[0]] = b
+        else:
+            tally, cands = res.knot, [(i, kb) for i, kb in kn if i not in got_k]
+            best = max(cands, key=lambda ik: iou(b.box, ik[1]), default=None)
+            ok = best is not None and iou(b.box, best[1]) >= KNOT_IOU
+            if ok:
+                got_k[best[0]] = b
+        tally.tp += ok
+        tally.fp += not ok
+        if b.score >= 0.99:
+            tally.hi_all += 1
+            tally.hi_true += ok
+    res.endpoint.truth += len(eps)
+    res.endpoint.found += len(got_e)
+    res.knot.truth += len(kn)
+    res.knot.found += len(got_k)
+    return got_e, got_k
+
+
+def first_knot_from(sc: Scene, endpoint: int) -> int | None:
+    ks = sc.truth.knot_list
+    if not ks:
+        return None
+    return min(range(len(ks)), key=lambda i: ks[i].arc[0]) if endpoint == 0 else max(range(len(ks)), key=lambda i: ks[i].arc[1])
+
+
+def deproject(frame: m.CameraFrame, uv) -> tuple[float, float, float]:
+    """A pixel to the world frame through the frame's depth and camera pose."""
+    d = frame.depth.numpy()
+    u, v = int(round(uv[0])), int(round(uv[1]))
+    h, w = d.shape
+    patch = d[max(0, v - 2): v + 3, max(0, u - 2): u + 3]
+    z = float(patch[patch > 0].min()) if (patch > 0).any() else float(np.median(d[d > 0]))
+    K = frame.intrinsics
+    pc = np.array([(uv[0] - K.cx) / K.fx * z, (uv[1] - K.cy) / K.fy * z, z, 1.0])
+    p = np.asarray(frame.camera_pose) @ pc
+    return (float(p[0]), float(p[1]), float(p[2]))
+
+
+def untie(state: dict, cage, pinch, separation: float) -> bool:
+    """Execute one cage-pinch dilation from `state` in the simulated world: did a knot go?"""
+    from services.motion.primitives import execute
+    from services.world.topology import count_knots
+
+    w = _world()
+    w.set_state(state)
+    before = count_knots(w.cable_points()).count
+    r = execute(w, m.CagePinchDilation(id="eval", cage=cage, pinch=pinch, separation_m=separation))
+    return r.status == "ok" and count_knots(w.cable_points()).count < before
+
+
+_W = None
+
+
+def _world():
+    global _W
+    if _W is None:
+        from services.world.world import World
+
+        _W = World()
+    return _W
+
+
+def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Results:
+    from tqdm import tqdm
+
+    res = Results()
+    width = scenes[0].frame.intrinsics.width
+    untie_jobs = []
+    for sc in tqdm(scenes, desc="perception", unit="frame", file=sys.stderr):
+        t_step = time.perf_counter()
+        t = time.perf_counter()
+        det = bus.call("detection", m.DetectRequest(id="", frame=sc.frame), timeout=60)
+        res.latency["detection"].append((time.perf_counter() - t) * 1e3)
+        got_e, got_k = match_detections(det.boxes, sc, width, res)
+        knots = [b for b in det.boxes if b.cls == "knot"]
+        step_done = False
+        for e, eb in got_e.items():
+            # endpoint-grasp trace: ends on the cable about 5 cm down from the end
+            t = time.perf_counter()
+            tr = bus.call("tracing", m.TraceRequest(id="", frame=sc.frame, start=centre(eb.box), mode="endpoint"), timeout=60)
+            res.latency["tracing"].append((time.perf_counter() - t) * 1e3)
+            if tr.status != "TRACE_OFF_CABLE":
+                ok = False
+                if tr.status == "TRACE_CERTAIN" and tr.paths:
+                    end = np.asarray(tr.paths[tr.best][-1])
+                    ok = bool(np.min(np.linalg.norm(sc.centerline_px - end, axis=1)) <= ENDPOINT_TRACE_OK_PX * width / 640)
+                res.endpoint_traces.append((tr.status == "TRACE_CERTAIN", ok))
+            if not knots:
+                continue
+            t = time.perf_counter()
+            tr = bus.call("tracing", m.TraceRequest(id="", frame=sc.frame, start=centre(eb.box), mode="knot", targets=knots), timeout=60)
+            res.latency["tracing"].append((time.perf_counter() - t) * 1e3)
+            want = first_knot_from(sc, e)
+            hit = knots[tr.target] if tr.target >= 0 else None
+            right = hit is not None and want is not None and iou(hit.box, sc.truth.knot_list[want].box_px) >= KNOT_IOU
+            res.traces.append((tr.status == "TRACE_CERTAIN", right))
+            if tr.status != "TRACE_CERTAIN" or not right:
+                continue
+            tail = tr.paths[tr.best][-12:]
+            t = time.perf_counter()
+            cp = bus.call("cagepinch", m.CagePinchRequest(id="", frame=sc.frame, crop_box=hit.box, trace_tail=tail), timeout=60)
+            res.latency["cagepinch"].append((time.perf_counter() - t) * 1e3)
+            if not step_done:
+                res.latency["step"].append((time.perf_counter() - t_step) * 1e3)
+                step_done = True
+            kt = sc.truth.knot_list[want]
+            res.cage_err.append(math.dist(cp.cage, kt.cage_px))
+            res.pinch_err.append(math.dist(cp.pinch, kt.pinch_px))
+            res.cp_certain.append(cp.status == "NETWORK_CERTAIN")
+            ki = sc.analysis.knot_list[want]
+            if ki.oracle is not None and len(untie_jobs) < untie_n:
+                sep = min(1.0, tr.length_m + margin)
+                untie_jobs.append((sc.state, deproject(sc.frame, cp.cage), deproject(sc.frame, cp.pinch),
+                                   tuple(ki.oracle.cage), tuple(ki.oracle.pinch), sep, min(1.0, ki.oracle.tail_length_m + margin)))
+    for state, c, p, oc, op, sep, osep in tqdm(untie_jobs, desc="untie in sim", unit="knot", file=sys.stderr):
+        res.untie_pred.append(untie(state, c, p, sep))
+        res.untie_oracle.append(untie(state, oc, op, osep))
+    return res
+
+
+def summary(res: Results) -> dict:
+    share = lambda xs: round(sum(xs) / len(xs), 4) if xs else None  # noqa: E731
+    med = lambda xs: round(statistics.median(xs), 2) if xs else None  # noqa: E731
+    certain = [c for c, _ in res.traces]
+    ecertain = [c for c, _ in res.endpoint_traces]
+    return {
+        "endpoint_precision": round(res.endpoint.precision(), 4), "endpoint_recall": round(res.endpoint.recall(), 4),
+        "knot_precision": round(res.knot.precision(), 4), "knot_recall": round(res.knot.recall(), 4),
+        "endpoint_precision_at_0.99": round(res.endpoint.hi_true / max(1, res.endpoint.hi_all), 4),
+        "knot_precision_at_0.99": round(res.knot.hi_true / max(1, res.knot.hi_all), 4),
+        "trace_certain_share": share(certain), "trace_certain_correct": share([r for c, r in res.traces if c]),
+        "endpoint_trace_certain_share": share(ecertain),
+        "endpoint_trace_correct": share([r for c, r in res.endpoint_traces if c]),
+        "cage_px_error": med(res.cage_err), "pinch_px_error": med(res.pinch_err),
+        "cagepinch_certain_share": share(res.cp_certain),
+        "cagepinch_untie_rate": share(res.untie_pred), "oracle_untie_rate": share(res.untie_oracle),
+        "untie_knots": len(res.untie_pred),
+        "latency_ms": {k: med(v) for k, v in res.latency.items()},
+        "counts": {"endpoints": res.endpoint.truth, "knots": res.knot.truth, "knot_traces": len(res.traces),
+                   "endpoint_traces": len(res.endpoint_traces), "cagepinch": len(res.cp_certain)},
+    }
+
+
+def print_table(d: dict) -> None:
+    rows = [("endpoints: precision / recall", f"{d['endpoint_precision']:.3f} / {d['endpoint_recall']:.3f}", "0.97 / 0.99"),
+            ("knots: precision / recall", f"{d['knot_precision']:.3f} / {d['knot_recall']:.3f}", "0.95 / 0.97"),
+            ("share true of boxes >= 0.99 (endpoint, knot)", f"{d['endpoint_precision_at_0.99']:.3f}, {d['knot_precision_at_0.99']:.3f}", "0.99"),
+            ("knot traces: certain share / certain correct", f"{d['trace_certain_share']} / {d['trace_certain_correct']}", "- / 0.98"),
+            ("endpoint traces: certain share / correct", f"{d['endpoint_trace_certain_share']} / {d['endpoint_trace_correct']}", ""),
+            ("cage / pinch error (median px)", f"{d['cage_px_error']} / {d['pinch_px_error']}", ""),
+            ("cage-pinch certain share", f"{d['cagepinch_certain_share']}", ""),
+            (f"untie rate: predicted vs oracle ({d['untie_knots']} knots)", f"{d['cagepinch_untie_rate']} vs {d['oracle_untie_rate']}", ""),
+            ("latency ms: detection / tracing / cagepinch / step",
+             " / ".join(str(d["latency_ms"][k]) for k in ("detection", "tracing", "cagepinch", "step")), "60 / 60 / 60 / 150")]
+    w = max(len(r[0]) for r in rows)
+    print(f"| {'measure':<{w}} | value | target |\n|{'-' * (w + 2)}|---|---|")
+    for r in rows:
+        print(f"| {r[0]:<{w}} | {r[1]} | {r[2]} |")
+
+
+def start_services(endpoint: str, cell: str, extra: dict[str, list[str]]) -> list[subprocess.Popen]:
+    env = os.environ | {"SGTM_BUS": endpoint, "SGTM_CELL": cell, "PYTHONUNBUFFERED": "1", "SGTM_TORCH_THREADS": "1"}
+    procs = [subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "bus", "--bus", endpoint], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+    for name in ("detection", "tracing", "cagepinch"):
+        procs.append(subprocess.Popen([sys.executable, "-m", f"services.{name}", *extra.get(name, [])], env=env,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+    return procs
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate against the simulated world's ground truth")
+    es = p.add_subparsers(dest="eval_what", required=True)
+    q = es.add_parser("perception", help="the perception services on held-out states")
+    q.add_argument("--n", type=int, default=200, help="held-out states (at least 200 for the issue's figures)")
+    q.add_argument("--seed", type=int, default=EVAL_SEED_START, help="first world seed (>= 1,000,000)")
+    q.add_argument("--untie", type=int, default=30, help="knots whose predicted and oracle points are executed")
+    q.add_argument("--json", action="store_true")
+    q.add_argument("--detection-weights", default=None)
+    q.add_argument("--cagepinch-weights", default=None)
+    q.add_argument("--kappa", type=float, default=None)
+    q.add_argument("--width", type=int, default=640)
+    q.add_argument("--height", type=int, default=480)
+
+
+def run(args) -> int:
+    import socket
+
+    from services.bus import Bus
+
+    try:
+        scenes = make_scenes(args.n, args.seed, args.width, args.height)
+    except ValueError as e:
+        print(f"sgtm eval perception: {e}", file=sys.stderr)
+        return 2
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    extra = {"detection": ["--weights", args.detection_weights] if args.detection_weights else [],
+             "cagepinch": (["--weights", args.cagepinch_weights] if args.cagepinch_weights else [])
+             + (["--kappa", str(args.kappa)] if args.kappa is not None else [])}
+    procs = start_services(endpoint, "eval", extra)
+    try:
+        with Bus(endpoint, cell="eval", name="eval", connect_timeout=30) as bus:
+            bus.wait_for(["detection", "tracing", "cagepinch"], timeout=120)
+            d = summary(evaluate(scenes, bus, args.untie))
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            p.wait(30)
+    d |= {"n": args.n, "seed": args.seed}
+    print(json.dumps(d)) if args.json else print_table(d)
+    return 0
