@@ -69,8 +69,12 @@ def _oracle_knot(tr):
     return next((x for x in tr.knot_list if x.oracle is not None), None)
 
 
-def _pairing_reaches(cage, pinch) -> bool:
+def _pairing_reaches(cage, pinch, lift: float = 0.05) -> bool:
+    """One arm reaches the cage point and the other the pinch point, also lifted by `lift`
+    (the dilation lifts before it pulls)."""
+    up = np.array([0.0, 0.0, lift])
     return any(bool(PR.reachable(a, cage)) and bool(PR.reachable(b, pinch))
+               and bool(PR.reachable(a, cage + up)) and bool(PR.reachable(b, pinch + up))
                for a, b in (("left", "right"), ("right", "left")))
 
 

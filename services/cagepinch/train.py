@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 from pathlib import Path
@@ -23,6 +22,7 @@ import torch.nn.functional as F
 from services.cagepinch import model as C
 from services.detection.train import load_split, read_frame
 from services.nets import set_threads
+from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
 
 TARGET_SIGMA = 2.0  # crop pixels
 TAIL_VERTICES = 10  # the incoming segment: this many centre-line vertices before the knot
@@ -125,8 +125,7 @@ def train_member(exs, steps: int, batch: int, lr: float, seed: int, label: str) 
     rng = np.random.default_rng(seed)
     net = C.CagePinchFCN()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
-    warm = max(1, steps // 20)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: min(1.0, (k + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(k, steps) / steps)))
+    sched = cosine_with_warmup(opt, steps)
     bar = tqdm(range(steps), desc=f"train cagepinch {label}", unit="step", file=sys.stderr)
     ema = None
     for _ in bar:
@@ -149,10 +148,7 @@ def train_member(exs, steps: int, batch: int, lr: float, seed: int, label: str) 
 def train(data: str, val: str | None, out: Path, steps: int, batch: int, lr: float, seed: int, members: int, threads: int) -> dict:
     set_threads(threads)
     t0 = time.time()
-    tr = load_split(data)
-    va = load_split(val) if val else [s for s in tr if s["seed"] % 10 == 9]
-    if not val:
-        tr = [s for s in tr if s["seed"] % 10 != 9]
+    tr, va = split_held_out(load_split(data), load_split(val) if val else [])
     tr_ex, va_ex = knot_examples(tr), knot_examples(va)
     if not tr_ex:
         raise FileNotFoundError(f"{data}: no knots with oracle points to train on")
@@ -170,15 +166,8 @@ def train(data: str, val: str | None, out: Path, steps: int, batch: int, lr: flo
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True)
-    p.add_argument("--val", default=None)
-    p.add_argument("--out", default=str(C.WEIGHTS))
-    p.add_argument("--steps", type=int, default=2000)
-    p.add_argument("--batch", type=int, default=16)
-    p.add_argument("--lr", type=float, default=3e-3)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--members", type=int, default=3)
-    p.add_argument("--threads", type=int, default=2)
+    add_common_args(p, str(C.WEIGHTS), steps=2000, batch=16)
+    p.add_argument("--members", type=int, default=3, help="ensemble members (different initialisations)")
 
 
 def run(args: argparse.Namespace) -> int:

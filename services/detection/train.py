@@ -23,6 +23,7 @@ import torch.nn.functional as F
 
 from services.detection import model as D
 from services.nets import set_threads
+from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
 
 MATCH_PX = 10.0  # an endpoint box is right when its centre is this close (at 640 px width)
 MATCH_IOU = 0.5  # a knot box is right at this IoU
@@ -261,16 +262,10 @@ def train(data: str, val: str | None, out: Path, steps: int, batch: int, crop: i
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    train_s = load_split(data)
-    val_s = load_split(val) if val else []
-    if not val_s:  # hold out every tenth world seed
-        val_s = [s for s in train_s if s["seed"] % 10 == 9]
-        train_s = [s for s in train_s if s["seed"] % 10 != 9]
+    train_s, val_s = split_held_out(load_split(data), load_split(val) if val else [])
     model = D.CenterNetLite()
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
-    warm = max(1, steps // 20)
-    sched = torch.optim.lr_scheduler.LambdaLR(
-        opt, lambda k: min(1.0, (k + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(k, steps) / steps)))
+    sched = cosine_with_warmup(opt, steps)
     t0 = time.time()
     from tqdm import tqdm
 
@@ -297,15 +292,8 @@ def train(data: str, val: str | None, out: Path, steps: int, batch: int, crop: i
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="training frames (sgtm datagen folder)")
-    p.add_argument("--val", default=None, help="held-out frames for calibration (default: every tenth seed of --data)")
-    p.add_argument("--out", default=str(D.WEIGHTS), help="where to write the weights")
-    p.add_argument("--steps", type=int, default=3000)
-    p.add_argument("--batch", type=int, default=8)
-    p.add_argument("--crop", type=int, default=256)
-    p.add_argument("--lr", type=float, default=3e-3)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2)
+    add_common_args(p, str(D.WEIGHTS), steps=3000, batch=8)
+    p.add_argument("--crop", type=int, default=256, help="training crop side (the network is fully convolutional)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -13,7 +13,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from schemas import messages as m
-from services.world import model as M
 from services.world.reach import ARM_Z_MAX, DEFAULT_SPEED, reachable
 from services.world.world import Unreachable, World
 

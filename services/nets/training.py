@@ -1,0 +1,34 @@
+"""What the perception training scripts share: the schedule, the held-out split, the options."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+import torch
+
+
+def cosine_with_warmup(opt: torch.optim.Optimizer, steps: int) -> torch.optim.lr_scheduler.LambdaLR:
+    """Linear warm-up over the first 5% of the steps, then cosine decay to zero."""
+    warm = max(1, steps // 20)
+    return torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: min(1.0, (k + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(k, steps) / steps)))
+
+
+def split_held_out(train: list[dict], val: list[dict]) -> tuple[list[dict], list[dict]]:
+    """Without a validation folder, every tenth world seed (seed % 10 == 9) is held out, so
+    no held-out frame shares a world with a training frame."""
+    if val:
+        return train, val
+    return [s for s in train if s["seed"] % 10 != 9], [s for s in train if s["seed"] % 10 == 9]
+
+
+def add_common_args(p: argparse.ArgumentParser, weights: str, steps: int, batch: int) -> None:
+    p.add_argument("--data", required=True, help="training frames (an `sgtm datagen` folder)")
+    p.add_argument("--val", default=None, help="held-out frames (default: every tenth world seed of --data)")
+    p.add_argument("--out", default=weights, help="where to write the weights")
+    p.add_argument("--steps", type=int, default=steps)
+    p.add_argument("--batch", type=int, default=batch)
+    p.add_argument("--lr", type=float, default=3e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
