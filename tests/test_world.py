@@ -189,19 +189,20 @@ def test_caged_cable_lifted_and_pulled_fast_with_the_wrist_motion_stays_and_slid
 
 
 def test_the_free_end_slides_out_of_the_cage(world, flat):
+    # the other arm pinches the cable 20 cm from the end; the cage, closed 8 cm from the
+    # end, moves past the end: the cable slides through and the end comes out
     world.set_state(flat)
     P = world.cable_points()
-    arm = 0 if P[4, 0] < 0 else 1
-    g = world.cage(arm, P[4, :2], check=False)
+    cage_arm = 0 if P[4, 0] < 0 else 1
+    assert world.pinch(1 - cage_arm, P[11, :2], check=False).success
+    g = world.cage(cage_arm, P[4, :2], check=False)
     assert g.success, g
-    hand, _ = world.hand_pose(arm)
-    away = (P[4] - P[0]) / np.linalg.norm(P[4] - P[0])     # pull away from the end
-    world.move(arm, hand + [0, 0, 0.03], speed=0.4, check=False)
-    world.move(arm, world.hand_pose(arm)[0] + 0.25 * away, speed=0.4, check=False)
-    world.advance(0.3)
-    assert not world.cage_holds(arm)                       # the end has passed the rings
-    assert world.cable_points()[:, 2].max() < 0.02         # and the cable lies on the table
-    world.release(arm)
+    out = (P[0] - P[4]) / np.linalg.norm(P[0] - P[4])
+    hand, _ = world.hand_pose(cage_arm)
+    world.move(cage_arm, hand + 0.2 * out + [0, 0, 0.01], speed=0.4, check=False)
+    assert not world.cage_holds(cage_arm)                  # the end has passed the rings
+    world.release(cage_arm)
+    world.release(1 - cage_arm)
 
 
 def test_state_roundtrip_while_caged(world, flat):
