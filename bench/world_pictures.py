@@ -68,8 +68,14 @@ def main() -> int:
     world.reset(1, a.seed)
     rec = run_seed(world, a.seed, tries=3, margin=0.10)
     (out / "oracle_rollout.json").write_text(json.dumps(rec, default=str, indent=2))
-    series = rec.get("knots_over_time") or [[0.0, 1]] + [[t.get("robot_time_s", i + 1), t.get("knots", 1)]
-                                                          for i, t in enumerate(rec.get("tries", []))]
+    # the timeline: each exposure comes before the dilation try it names
+    series, t = [[0.0, rec.get("knots0", 1)]], 0.0
+    for k, tr in enumerate(rec.get("tries", [])):
+        for ex in (e for e in rec.get("exposures", []) if e.get("before_try") == k):
+            t += ex.get("robot_s", 0.0)
+            series.append([t, ex.get("knots", series[-1][1])])
+        t += tr.get("robot_s", 0.0)
+        series.append([t, tr.get("knots", series[-1][1])])
     import matplotlib
 
     matplotlib.use("Agg")

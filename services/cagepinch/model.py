@@ -56,14 +56,21 @@ def crop_geometry(box, pad: float = 0.15, min_size: float = 40.0) -> CropGeometr
     return CropGeometry(cx - side / 2, cy - side / 2, side)
 
 
-def crop_input(rgb: np.ndarray, depth: np.ndarray, g: CropGeometry, tail_px) -> np.ndarray:
-    """3 x CROP x CROP float32: intensity, height above the table, the trace tail's heatmap."""
-    A = np.array([[g.scale, 0, -g.x0 * g.scale], [0, g.scale, -g.y0 * g.scale]], np.float32)
+def frame_maps(rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The frame's intensity (0..1) and height above the table (5 cm units) as float32."""
     grey = rgb.astype(np.float32).mean(2) / 255.0
-    grey_c = cv2.warpAffine(grey, A, (CROP, CROP), flags=cv2.INTER_AREA, borderValue=float(np.median(grey)))
     valid = depth > 0
     table = float(np.median(depth[valid])) if valid.any() else 0.0
     height = np.where(valid, (table - depth) / 0.05, 0.0).astype(np.float32)
+    return grey, height
+
+
+def crop_from_maps(grey: np.ndarray, height: np.ndarray, g: CropGeometry, tail_px, origin=(0.0, 0.0)) -> np.ndarray:
+    """The network input for crop `g` from maps whose pixel (0, 0) is frame pixel `origin`
+    (a window of the frame, so training can keep small windows in memory)."""
+    ox, oy = origin
+    A = np.array([[g.scale, 0, -(g.x0 - ox) * g.scale], [0, g.scale, -(g.y0 - oy) * g.scale]], np.float32)
+    grey_c = cv2.warpAffine(grey, A, (CROP, CROP), flags=cv2.INTER_AREA, borderValue=float(np.median(grey)))
     height_c = cv2.warpAffine(height, A, (CROP, CROP), flags=cv2.INTER_NEAREST, borderValue=0.0)
     tail = np.zeros((CROP, CROP), np.float32)
     pts = g.to_crop(tail_px) if len(tail_px) else np.zeros((0, 2))
@@ -74,6 +81,12 @@ def crop_input(rgb: np.ndarray, depth: np.ndarray, g: CropGeometry, tail_px) -> 
     tail = cv2.GaussianBlur(tail, (0, 0), TAIL_SIGMA_PX)
     tail /= max(float(tail.max()), 1e-6)
     return np.stack([(grey_c - 0.25) / 0.25, np.clip(height_c, -1, 4), tail]).astype(np.float32)
+
+
+def crop_input(rgb: np.ndarray, depth: np.ndarray, g: CropGeometry, tail_px) -> np.ndarray:
+    """3 x CROP x CROP float32: intensity, height above the table, the trace tail's heatmap."""
+    grey, height = frame_maps(rgb, depth)
+    return crop_from_maps(grey, height, g, tail_px)
 
 
 class CagePinchFCN(nn.Module):

@@ -51,13 +51,27 @@ def gaussian(p, size=C.CROP, sigma=TARGET_SIGMA) -> np.ndarray:
     return np.exp(-((xs - p[0]) ** 2 + (ys - p[1]) ** 2) / (2 * sigma**2)).astype(np.float32)
 
 
+def _window(ex: dict):
+    """The frame's maps around the knot, read once and kept (a crop and its jitter fit)."""
+    if "_win" not in ex:
+        rgb, depth = read_frame(ex["sample"])
+        grey, height = C.frame_maps(rgb, depth)
+        g = C.crop_geometry(ex["box"])
+        m = 0.6 * g.size
+        h, w = grey.shape
+        x0, y0 = int(max(0, g.x0 - m)), int(max(0, g.y0 - m))
+        x1, y1 = int(min(w, g.x0 + g.size + m)), int(min(h, g.y0 + g.size + m))
+        ex["_win"] = (grey[y0:y1, x0:x1].copy(), height[y0:y1, x0:x1].copy(), (float(x0), float(y0)))
+    return ex["_win"]
+
+
 def example_tensors(ex: dict, rng: np.random.Generator | None):
-    rgb, depth = read_frame(ex["sample"])
+    grey, height, origin = _window(ex)
     g = C.crop_geometry(ex["box"])
     if rng is not None:  # jitter the crop itself: the detector's boxes are not exact
         j = g.size * 0.08
         g = C.CropGeometry(g.x0 + rng.uniform(-j, j), g.y0 + rng.uniform(-j, j), g.size * rng.uniform(0.9, 1.15))
-    x = C.crop_input(rgb, depth, g, ex["tail"])
+    x = C.crop_from_maps(grey, height, g, ex["tail"], origin)
     cage, pinch = g.to_crop(ex["cage"]), g.to_crop(ex["pinch"])
     if rng is not None:
         x, cage, pinch = augment(x, cage, pinch, rng)

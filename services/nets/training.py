@@ -31,4 +31,4 @@ def add_common_args(p: argparse.ArgumentParser, weights: str, steps: int, batch:
     p.add_argument("--batch", type=int, default=batch)
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (more only on an idle machine: busy OpenMP threads on shared cores slow each other many times over)")

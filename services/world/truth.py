@@ -66,6 +66,7 @@ options are kept in `KnotInfo.options`.
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
@@ -88,6 +89,8 @@ CAGE_TUBE_HALF = 0.012  # m: the cage's jaws reach this far along the cable eith
 CAGE_OFFSET_IN = 0.015  # m, rule 'inside': least cable from the entry crossing into the knot
 CAGE_SEARCH = 0.15      # m of tail searched for a clear cage point
 CAGE_SEARCH_IN = 0.06   # m of knot searched for a clear cage point, rule 'inside'
+CAGE_SEARCH_IN_FAR = 0.15  # ... and, when none is clear, how far on into the knot
+INSIDE_FALLBACK = tuple(os.environ.get("SGTM_INSIDE_FALLBACK", "far,tail").split(","))
 PINCH_SEARCH = 0.08     # m of loop searched either way for a clear pinch point
 BOX_PAD_PX = 6.0        # knot boxes: padding in pixels (plus BOX_PAD_FRAC of the size)
 BOX_PAD_FRAC = 0.1
@@ -283,11 +286,30 @@ def oracle_points(points: np.ndarray, arc: tuple[int, int], endpoint: int,
         start = end_ell
     stop = ell_e + sgn * (CAGE_OFFSET + CAGE_SEARCH)
     stop = max(stop, end_ell) if endpoint == 0 else min(stop, end_ell)
+    if rule not in ("tail", "inside"):
+        raise ValueError(f"rule must be 'tail' or 'inside', not {rule!r}")
+    tail_span = (start, stop)
     if rule == "inside":
         start, stop = ell_e - sgn * CAGE_OFFSET_IN, ell_e - sgn * (CAGE_OFFSET_IN + CAGE_SEARCH_IN)
-    elif rule != "tail":
-        raise ValueError(f"rule must be 'tail' or 'inside', not {rule!r}")
     cage_s, cage_c = _search(P, L, start, stop, tube=True)
+    if rule == "inside" and cage_c < CLEARANCE:
+        # no room for the jaws just inside the knot (a compact or crowded knot): walk on
+        # into the knot (staying inside its arc), then fall back to the tail; the first
+        # clear point wins, else the roomiest of all
+        lo_a, hi_a = _s_to_len(L, arc[0]), _s_to_len(L, arc[1])
+        far = float(np.clip(ell_e - sgn * (CAGE_OFFSET_IN + CAGE_SEARCH_IN_FAR), lo_a, hi_a))
+        spans = {"far": (stop, far), "tail": tail_span}
+        best = (cage_s, cage_c)
+        for name in INSIDE_FALLBACK:
+            a_, b_ = spans[name]
+            if sgn * (b_ - a_) > 0 if name == "tail" else -sgn * (b_ - a_) > 0:
+                s_, c_ = _search(P, L, a_, b_, tube=True)
+                if c_ >= CLEARANCE:
+                    best = (s_, c_)
+                    break
+                if c_ > best[1]:
+                    best = (s_, c_)
+        cage_s, cage_c = best
     # pinch: on the other strand at the entry crossing, the nearest clear point along it
     # (both ways, within PINCH_SEARCH, inside the knot's arc)
     ell_p = _s_to_len(L, partner)
