@@ -48,3 +48,10 @@ services:
     command: ["python", "-m", "services.sensing", "--source", "mujoco"]
     depends_on: [bus, recorder]
     restart: on-failure
+
+  tracing:
+    <<: *sgtm
+    # the analytic multi-hypothesis tracer (no weights)
+    command: ["python", "-m", "services.tracing"]
+    depends_on: [bus, recorder]
+    restart: on-failure
