@@ -38,7 +38,7 @@ def test_reset_publishes_state_and_truth_then_sensing_renders_it(cell):
     r = bus.call("motion", s.ResetWorld(id="", tier=2, seed=1_000_001), timeout=180)
     assert r.status == "ok" and r.state_seq >= 1
     truth = wait_until(lambda: next((t for t in truths if t.seq == r.state_seq), None), 10, what="truth")
-    state = next(x for x in states if x.seq == r.state_seq)
+    state = wait_until(lambda: next((x for x in states if x.seq == r.state_seq), None), 10, what="state")
     assert truth.knots == 2 and state.tier == 2 and state.seed == 1_000_001
     f = bus.call("sensing", s.FrameRequest(id="", min_state_seq=r.state_seq), timeout=60)
     rgb, depth = f.rgb.numpy(), f.depth.numpy()
@@ -81,7 +81,7 @@ def test_malformed_command_gets_error_reply(cell):
 def test_reidemeister_move_over_the_bus_reports_robot_time(cell):
     bus, states, truths = cell
     r0 = bus.call("motion", s.ResetWorld(id="", tier=1, seed=1_000_002), timeout=180)
-    P = next(x for x in states if x.seq == r0.state_seq).cable.numpy()
+    P = wait_until(lambda: next((x for x in states if x.seq == r0.state_seq), None), 10, what="state").cable.numpy()
     a, b = P[4], P[-5]  # a test may aim with the true state; the policy never does
     left, right = (a, b) if a[0] <= b[0] else (b, a)
     r = bus.call("motion", s.ReidemeisterMove(id="", left_grasp=tuple(left), right_grasp=tuple(right)), timeout=300)
@@ -92,4 +92,32 @@ def test_reidemeister_move_over_the_bus_reports_robot_time(cell):
     Q = after.cable.numpy()
     # laid out in a wide U: the two grasped points end up far apart, the knot kept (it tightens)
     assert np.linalg.norm(Q[4, :2] - Q[-5, :2]) > 0.5
-    assert next(t for t in truths if t.seq == r.state_seq).knots == 1
+    assert wait_until(lambda: next((t for t in truths if t.seq == r.state_seq), None), 10, what="truth").knots == 1
+
+
+def _on_table(p) -> bool:
+    from services.world.model import TABLE_HALF_X, TABLE_HALF_Y
+
+    return abs(p[0]) <= TABLE_HALF_X and abs(p[1]) <= TABLE_HALF_Y and p[2] > -0.005
+
+
+def test_exposure_brings_a_hanging_end_back_onto_the_table(cell):
+    bus, states, truths = cell
+    r0 = bus.call("motion", s.ResetWorld(id="", tier=1, seed=1_000_004), timeout=180)
+    P = wait_until(lambda: next((x for x in states if x.seq == r0.state_seq), None), 10, what="state").cable.numpy()
+    end = 0 if P[0][0] > P[-1][0] else len(P) - 1  # the end nearer the right edge
+    # drag that end off the right edge of the table and let it fall
+    r1 = bus.call("motion", s.Exposure(id="", grasp=tuple(P[end]), target=(0.78, -0.15, 0.03), arm="right"), timeout=300)
+    assert r1.status == "ok" and r1.grasped == [True], r1.reason
+    Q = wait_until(lambda: next((x for x in states if x.seq == r1.state_seq), None), 10, what="state").cable.numpy()
+    assert not _on_table(Q[end]), Q[end]
+    t1 = wait_until(lambda: next((t for t in truths if t.seq == r1.state_seq), None), 10, what="truth")
+    assert t1.outside_workspace > 0
+    # pull the segment that leaves the table back toward the centre
+    k = next(i for i in (range(len(Q)) if end == 0 else range(len(Q) - 1, -1, -1)) if _on_table(Q[i]) and abs(Q[i][0]) < 0.5)
+    r2 = bus.call("motion", s.Exposure(id="", grasp=tuple(Q[k]), target=(0.05, -0.05, 0.0), arm="right"), timeout=300)
+    assert r2.status == "ok" and r2.grasped == [True], r2.reason
+    R = wait_until(lambda: next((x for x in states if x.seq == r2.state_seq), None), 10, what="state").cable.numpy()
+    assert _on_table(R[end]), R[end]
+    t2 = wait_until(lambda: next((t for t in truths if t.seq == r2.state_seq), None), 10, what="truth")
+    assert t2.outside_workspace < t1.outside_workspace
