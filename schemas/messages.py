@@ -37,7 +37,7 @@ class ErrorReply(Message, kw_only=True, tag="ErrorReply/1"):
     id: str  # the request's id, "" when it could not be read from the payload
     service: str
     reason: str
-    kind: Literal["malformed", "failed", "refused"] = "failed"
+    kind: Literal["malformed", "failed"] = "failed"
 
 
 class Ping(Message, kw_only=True, tag="Ping/1"):

@@ -17,7 +17,7 @@ from services.bus.session import (
     default_cell,
     zenoh_config,
 )
-from services.bus.service import Refused, Service, add_bus_args, run_service, setup_logging, stop_on_signals
+from services.bus.service import Service, add_bus_args, run_service, setup_logging, stop_on_signals
 
 __all__ = [
     "DEFAULT_BUS",
@@ -25,7 +25,6 @@ __all__ = [
     "BusError",
     "BusTimeout",
     "MissingServices",
-    "Refused",
     "RemoteError",
     "Service",
     "add_bus_args",

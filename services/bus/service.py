@@ -23,15 +23,11 @@ log = logging.getLogger("sgtm.service")
 Handler = Callable[[Any], Message]
 
 
-class Refused(Exception):
-    """Raised by a handler for a request it will not execute; answered with kind='refused'."""
-
-
 class Service:
     """Serves `<service>/req` of one cell: decode, handle, reply on `<service>/rep`.
 
-    Requests are handled one at a time in the thread that calls `serve`, in arrival order, so a
-    service is deterministic. A payload that does not decode gets an ErrorReply (malformed), a
+    Requests are handled one at a time, in arrival order, by one worker thread, so a service
+    is deterministic. A payload that does not decode gets an ErrorReply (malformed), a
     handler that raises gets an ErrorReply (failed); neither stops the service.
     """
 
@@ -53,8 +49,6 @@ class Service:
             return Pong(id=request.id, service=self.name, text=request.text)
         try:
             reply = self.handler(request)
-        except Refused as e:
-            return ErrorReply(id=request.id, service=self.name, reason=str(e), kind="refused")
         except Exception as e:
             log.error("%s: handler failed on %s:\n%s", self.name, request.id, traceback.format_exc())
             return ErrorReply(id=request.id, service=self.name, reason=f"{type(e).__name__}: {e}", kind="failed")
