@@ -150,6 +150,7 @@ def run_seed(world: World, seed: int, tries: int, margin: float, rule: str = "in
             rec["tries"].append({"result": "no oracle", "knots": tr.knots, "agreed": tr.knots_agreed})
             break
         o = ki.oracle
+        P0 = world.cable_points()
         arc_len = ki.arc[1] - ki.arc[0]
         cage, pinch = (o.pinch, o.cage) if rule == "swapped" else (o.cage, o.pinch)
         want = pull_scale * o.tail_length_m + margin
@@ -168,7 +169,9 @@ def run_seed(world: World, seed: int, tries: int, margin: float, rule: str = "in
              "sep_m": round(sep, 3), "status": res.status, "reason": res.reason,
              "grasped": res.grasped, "robot_s": res.robot_time_s,
              "wall_s": round(time.perf_counter() - tw, 2), "entry_under": o.entry_under,
-             "cage_clear": round(o.cage_clearance, 4), "pinch_clear": round(o.pinch_clearance, 4),
+             "cage_clear": round(o.cage_clearance, 4),
+             "cage_into_knot_m": round((1 if o.endpoint == 0 else -1) * (
+                 TR._s_to_len(TR._arclen(P0), o.cage_s) - TR._s_to_len(TR._arclen(P0), o.entry_s)), 3), "pinch_clear": round(o.pinch_clearance, 4),
              "arc_before": arc_len, "knots": after.knots, "agreed": after.knots_agreed,
              "outside": round(after.outside_workspace, 3)}
         if after.knot_list:

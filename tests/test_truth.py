@@ -101,7 +101,7 @@ CASES = [(k, s, m) for k in ("overhand", "figure8") for s in (0.07, 0.13) for m 
 @pytest.mark.parametrize("kind,size,mirror", CASES)
 def test_oracle_points_geometry(kind, size, mirror):
     P, [(b0, b1)] = T.knotted_cable([kind], sizes=[size], mirror=[mirror])
-    ki = TR.analyse(P).knot_list[0]
+    ki = TR.analyse(P, rule="tail").knot_list[0]
     L = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
     own = TR.knot_crossings(P, ki.arc)
     visits = np.concatenate([own.s_i, own.s_j])
@@ -142,7 +142,7 @@ def test_oracle_cage_walks_out_of_a_crowded_tail():
     # another strand runs parallel to the tail 1 cm away for 8 cm past the knot: the cage
     # must go beyond it
     P, [(b0, b1)] = T.knotted_cable(["overhand"], sizes=[0.13])
-    ki = TR.analyse(P).knot_list[0]
+    ki = TR.analyse(P, rule="tail").knot_list[0]
     o = ki.options[0]
     far = P.copy()
     # a bump of the far tail (well beyond the knot) brought next to the cage point
@@ -151,7 +151,7 @@ def test_oracle_cage_walks_out_of_a_crowded_tail():
     w = np.exp(-0.5 * ((np.arange(len(P)) - j) / 2.0) ** 2)
     far[:, :2] += w[:, None] * shift
     far[:, 2] = np.maximum(far[:, 2], 0.0035)
-    ko = TR.oracle_points(far, ki.arc, 0)
+    ko = TR.oracle_points(far, ki.arc, 0, rule="tail")
     assert other_strand_clearance(far, ko.cage_s) >= TR.CLEARANCE - 1e-3
     assert ko.cage_s < o.cage_s                    # walked further toward the free end
 
@@ -232,11 +232,17 @@ def test_inside_rule_cages_into_the_knot(kind):
     L = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))])
     at = lambda s: np.interp(s, np.arange(len(P)), L)
     for e in (0, 1):
-        tail = TR.oracle_points(P, ki.arc, e)
+        tail = TR.oracle_points(P, ki.arc, e, rule="tail")
         ins = TR.oracle_points(P, ki.arc, e, rule="inside")
         assert dist_to_polyline(ins.cage, P) < 1e-9
         assert ins.pinch_s == tail.pinch_s and ins.tail_length_m == tail.tail_length_m
         d = at(ins.cage_s) - at(ins.entry_s)
-        assert TR.CAGE_OFFSET_IN - 1e-9 <= (d if e == 0 else -d) <= TR.CAGE_OFFSET_IN + 0.06 + 1e-9
+        d = d if e == 0 else -d                   # > 0: into the knot, < 0: on the tail
+        if TR.CAGE_OFFSET_IN - 1e-9 <= d <= TR.CAGE_OFFSET_IN + TR.CAGE_SEARCH_IN + 1e-9:
+            continue                              # a clear point just inside, or none anywhere
+        # no room for the jaws just inside: a clear point farther into the knot or on the tail
+        assert ins.cage_clearance >= TR.CLEARANCE
+        assert (TR.CAGE_OFFSET_IN + TR.CAGE_SEARCH_IN - 1e-9 <= d
+                <= TR.CAGE_OFFSET_IN + TR.CAGE_SEARCH_IN_FAR + 1e-9) or d <= -TR.CAGE_OFFSET + 1e-9
     with pytest.raises(ValueError):
         TR.oracle_points(P, ki.arc, 0, rule="nope")

@@ -67,23 +67,36 @@ def random_primitive(world, truth, rng: np.random.Generator):
     return m.Exposure(id="gen", grasp=noise(g), target=(float(rng.uniform(-0.2, 0.2)), float(rng.uniform(-0.05, 0.2)), 0.0))
 
 
-def label(world, cam) -> tuple[dict, object]:
-    """Everything a frame's labels need, from the ground truth of the world's state."""
+def pinhole(intrinsics, world_from_camera):
+    """world points (K, 3) -> pixels (K, 2) of a frame's camera (as recorded in labels)."""
+    fx, fy, cx, cy = intrinsics
+    T = np.linalg.inv(np.asarray(world_from_camera, float))
+
+    def project(points):
+        c = np.atleast_2d(np.asarray(points, float)) @ T[:3, :3].T + T[:3, 3]
+        return np.stack([fx * c[:, 0] / c[:, 2] + cx, fy * c[:, 1] / c[:, 2] + cy], 1)
+
+    return project
+
+
+def label(points: np.ndarray, project, width: int, height: int) -> tuple[dict, object]:
+    """Everything a frame's labels need, from the ground truth of the cable's centre line."""
     from services.world import truth as T
 
-    P = world.cable_points()
+    P = np.asarray(points, float)
     tr = T.analyse(P)
-    size = (cam.width, cam.height)
-    gt = T.ground_truth(P, project=cam.project, image_size=size, truth=tr)
-    cl = T.centerline_labels(P, cam.project, size)
-    s = cam.width / 640.0
+    size = (width, height)
+    gt = T.ground_truth(P, project=project, image_size=size, truth=tr)
+    cl = T.centerline_labels(P, project, size)
+    s = width / 640.0
     eps = []
     for px, vis in zip(gt.endpoints_px, gt.endpoints_visible):
         h = ENDPOINT_BOX_PX * s / 2
         eps.append({"px": list(px), "visible": bool(vis), "box": [px[0] - h, px[1] - h, px[0] + h, px[1] + h]})
     knots = []
     for ki, kt in zip(tr.knot_list, gt.knot_list):
-        knots.append({"box": list(kt.box_px), "arc": [int(ki.arc[0]), int(ki.arc[1])], "kind": kt.kind, "cage_px": list(kt.cage_px), "pinch_px": list(kt.pinch_px),
+        knots.append({"box": list(kt.box_px), "arc": [int(ki.arc[0]), int(ki.arc[1])], "kind": kt.kind,
+                      "cage_px": list(kt.cage_px), "pinch_px": list(kt.pinch_px),
                       "cage": list(kt.cage), "pinch": list(kt.pinch), "endpoint": ki.endpoint,
                       "adjacent": list(ki.adjacent), "tail_length_m": ki.tail_length_m,
                       "oracle": ki.oracle is not None})
@@ -91,6 +104,37 @@ def label(world, cam) -> tuple[dict, object]:
             "outside_workspace": gt.outside_workspace,
             "centerline": np.round(cl["pixels"], 2).tolist(), "centerline_visible": cl["visible"].tolist(),
             "crossings": cl["crossings"]}, tr
+
+
+def relabel(folder: str, progress: bool = True) -> int:
+    """Derive every label of a datagen folder again from its stored centre lines and cameras
+    (after the ground truth's rules change), rewriting labels.jsonl and annotations.json."""
+    root = Path(folder)
+    lines = (root / "labels.jsonl").read_text().splitlines()
+    coco = {"images": [], "annotations": [], "categories": [{"id": 1, "name": "endpoint"}, {"id": 2, "name": "knot"}]}
+    out = []
+    it = lines
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(lines, desc="relabel", unit="frame", file=sys.stderr)
+    for line in it:
+        s = json.loads(line)
+        lab, _ = label(np.asarray(s["cable"]), pinhole(s["intrinsics"], s["camera_pose"]), s["width"], s["height"])
+        s |= lab
+        out.append(json.dumps(s, default=_jsonable))
+        _add_coco(coco, s)
+    (root / "labels.jsonl").write_text("\n".join(out) + "\n")
+    (root / "annotations.json").write_text(json.dumps(coco))
+    return len(out)
+
+
+def _add_coco(coco: dict, s: dict) -> None:
+    coco["images"].append({"id": s["id"], "file_name": s["image"], "width": s["width"], "height": s["height"]})
+    boxes = [(1, e["box"]) for e in s["endpoints"] if e["visible"]] + [(2, k["box"]) for k in s["knots"]]
+    for cat, (x0, y0, x1, y1) in boxes:
+        coco["annotations"].append({"id": len(coco["annotations"]) + 1, "image_id": s["id"], "category_id": cat,
+                                    "bbox": [x0, y0, x1 - x0, y1 - y0], "area": (x1 - x0) * (y1 - y0), "iscrowd": 0})
 
 
 def make_chain(args: tuple[int, int, int, int, int]) -> list[dict]:
@@ -109,7 +153,7 @@ def make_chain(args: tuple[int, int, int, int, int]) -> list[dict]:
     out = []
     after = "initial"
     for k in range(states):
-        lab, tr = label(world, cam)
+        lab, tr = label(world.cable_points(), cam.project, cam.width, cam.height)
         for _ in range(renders):  # the same state under other lighting, shade and noise
             render_seed = int(rng.integers(1 << 31))
             f = cam.render(seed=render_seed)
@@ -165,12 +209,7 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, heigh
                     (root / "depth" / name).write_bytes(s.pop("depth_png"))
                     s |= {"id": written, "image": f"images/{name}", "depth": f"depth/{name}", "width": width, "height": height}
                     lf.write(json.dumps(s, default=_jsonable) + "\n")
-                    coco["images"].append({"id": written, "file_name": f"images/{name}", "width": width, "height": height})
-                    boxes = [(1, e["box"]) for e in s["endpoints"] if e["visible"]] + [(2, k["box"]) for k in s["knots"]]
-                    for cat, (x0, y0, x1, y1) in boxes:
-                        coco["annotations"].append({"id": len(coco["annotations"]) + 1, "image_id": written,
-                                                    "category_id": cat, "bbox": [x0, y0, x1 - x0, y1 - y0],
-                                                    "area": (x1 - x0) * (y1 - y0), "iscrowd": 0})
+                    _add_coco(coco, s)
                     written += 1
                     if bar:
                         bar.update(1)
@@ -188,9 +227,11 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, heigh
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("datagen", help="render labelled frames of the simulated world (training data)")
-    p.add_argument("--n", type=int, required=True, help="number of frames")
-    p.add_argument("--seed", type=int, required=True, help="first world seed (all seeds stay below 1,000,000)")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--n", type=int, help="number of frames")
+    p.add_argument("--seed", type=int, help="first world seed (all seeds stay below 1,000,000)")
+    p.add_argument("--out", help="output folder")
+    p.add_argument("--relabel", metavar="DIR", default=None,
+                   help="instead: derive the labels of an existing folder again from its stored centre lines")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (spawned)")
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
@@ -199,6 +240,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.relabel:
+        print(json.dumps({"relabelled": relabel(args.relabel)}))
+        return 0
+    if args.n is None or args.seed is None or not args.out:
+        print("sgtm datagen: --n, --seed and --out are required (or --relabel DIR)", file=sys.stderr)
+        return 2
     try:
         meta = generate(args.n, args.seed, args.out, args.jobs, args.width, args.height, args.states_per_seed,
                         args.renders_per_state)

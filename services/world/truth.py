@@ -52,8 +52,15 @@ cage lost the cable, so no rule could be validated. With the ring cage (model.CA
 rule="inside" (cage just inside the knot beyond the entry crossing, the paper's wording read
 literally) draws the tail into the dilated loop and unties figure-8s in one dilation; the
 tail rule slides the knot away from the free end. rule="inside" is the one the oracle bench
-uses; the default here stays "tail" for the labels and tests that rely on it, until the
-bench settles which the labels should follow.
+uses, and the default here (DEFAULT_RULE), so the labels follow the points that untie.
+
+Rule "inside" with no clear point within CAGE_SEARCH_IN (a compact knot, typically after an
+exposure dragged it: the point just inside lay within ~5 mm of another strand and the cage
+was refused "blocked" every time) walks on into the knot up to CAGE_SEARCH_IN_FAR, then falls
+back to the tail rule's span (INSIDE_FALLBACK); the first clear point wins. Measured (bench/oracle_untangle.py --rule
+inside, seeds 1000000-1000049): 45/50 untied (16 seeds from 1000000: 11/16 before, 15/16
+after; no "blocked" cage refusal left in the first tries). The clear point found usually
+lies 7-14 cm into the knot.
 
 When no clear point exists within the search, the point of largest clearance is used and
 `Oracle.cage_clearance` / `pinch_clearance` say how much room there is.
@@ -86,11 +93,14 @@ OWN_STRAND = 0.04       # m along the cable within which cable counts as the sam
 END_KEEP = 0.03         # m, a cage point stays at least this far from the free end
 KNOT_EXTEND = 0.15      # m of cable beyond a knot's arc whose crossings with it still count
 CAGE_TUBE_HALF = 0.012  # m: the cage's jaws reach this far along the cable either side
+# the rule whose points untie knots when executed (bench/oracle_untangle.py: 45/50 tier-1
+# knots); the labels the cage-pinch network learns follow it
+DEFAULT_RULE = "inside"
 CAGE_OFFSET_IN = 0.015  # m, rule 'inside': least cable from the entry crossing into the knot
 CAGE_SEARCH = 0.15      # m of tail searched for a clear cage point
 CAGE_SEARCH_IN = 0.06   # m of knot searched for a clear cage point, rule 'inside'
 CAGE_SEARCH_IN_FAR = 0.15  # ... and, when none is clear, how far on into the knot
-INSIDE_FALLBACK = tuple(os.environ.get("SGTM_INSIDE_FALLBACK", "far,tail").split(","))
+INSIDE_FALLBACK = ("far", "tail")
 PINCH_SEARCH = 0.08     # m of loop searched either way for a clear pinch point
 BOX_PAD_PX = 6.0        # knot boxes: padding in pixels (plus BOX_PAD_FRAC of the size)
 BOX_PAD_FRAC = 0.1
@@ -259,7 +269,7 @@ def knot_crossings(points: np.ndarray, arc: tuple[int, int], cr: T.Crossings | N
 
 
 def oracle_points(points: np.ndarray, arc: tuple[int, int], endpoint: int,
-                  cr: T.Crossings | None = None, rule: str = "tail") -> Optional[Oracle]:
+                  cr: T.Crossings | None = None, rule: str = DEFAULT_RULE) -> Optional[Oracle]:
     """Oracle cage and pinch points of the knot on `arc`, untied from `endpoint` (0 or 1), by
     the tail rule of the module docstring. None when the arc has no crossing.
 
@@ -337,7 +347,7 @@ def _choose(options: dict) -> Optional[int]:
     return max(options, key=key)
 
 
-def analyse(points: np.ndarray, n_closures: int = 9, rule: str = "tail") -> Truth:
+def analyse(points: np.ndarray, n_closures: int = 9, rule: str = DEFAULT_RULE) -> Truth:
     """Ground truth of the centre line (N, 3): knots, their arcs and oracle points,
     endpoints, the share outside the workspace, untangled."""
     P = np.asarray(points, float)
