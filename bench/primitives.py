@@ -2,7 +2,8 @@
 
     MUJOCO_GL=egl python bench/primitives.py [--seeds 3] [--start 1000000]
 
-For each seed (tier 1): reset, then each primitive aimed with ground truth (this is a
+For each of the first seeds (tier 1) whose knot both arms reach: reset, then each primitive
+aimed with ground truth (this is a
 benchmark of the motion, not of the policy), from the same reset state each time. Prints the
 median wall seconds, robot seconds and their ratio (simulated seconds per wall second) per
 primitive; one process, one core.
@@ -32,7 +33,7 @@ def commands(world: World, tr) -> list[m.Message]:
     left, right = (tuple(a), tuple(b)) if a[0] <= b[0] else (tuple(b), tuple(a))
     out = [m.ReidemeisterMove(id="b", left_grasp=left, right_grasp=right)]
     out += [m.IncrementalReidemeisterStage(id="b", left_grasp=left, right_grasp=right, stage=k, n_stages=4) for k in range(4)]
-    k = next((k for k in tr.knot_list if k.oracle is not None), None)
+    k = next((k for k in tr.knot_list if k.oracle is not None and k.oracle.executable), None)
     if k is not None:
         out.append(m.CagePinchDilation(id="b", cage=tuple(k.oracle.cage), pinch=tuple(k.oracle.pinch),
                                        separation_m=min(1.0, k.oracle.tail_length_m + 0.1)))
@@ -48,12 +49,18 @@ def main() -> int:
     a = ap.parse_args()
     world = World()
     rows: dict[str, list[tuple[float, float, str]]] = {}
-    for seed in range(a.start, a.start + a.seeds):
+    done = 0
+    for seed in range(a.start, a.start + 10 * a.seeds):  # seeds whose knot both arms reach
+        if done >= a.seeds:
+            break
         t = time.perf_counter()
         world.reset(1, seed)
         rows.setdefault("ResetWorld", []).append((time.perf_counter() - t, 0.0, "ok"))
         base = world.get_state()
         tr = T.analyse(world.cable_points())
+        if not any(k.oracle is not None and k.oracle.executable for k in tr.knot_list):
+            continue
+        done += 1
         for cmd in commands(world, tr):
             name = cmd.__struct_config__.tag.split("/")[0]
             if isinstance(cmd, m.IncrementalReidemeisterStage):
@@ -65,7 +72,7 @@ def main() -> int:
             t = time.perf_counter()
             r = execute(world, cmd)
             rows.setdefault(name, []).append((time.perf_counter() - t, r.robot_time_s, r.status))
-    print(f"\n## Primitives on the simulated world (tier 1, seeds {a.start}..{a.start + a.seeds - 1}, one core)\n")
+    print(f"\n## Primitives on the simulated world (tier 1, {done} seeds from {a.start}, one core)\n")
     print("| primitive | n ok | median wall s | median robot s | sim s per wall s |")
     print("|---|---|---|---|---|")
     for name, rs in rows.items():
