@@ -55,3 +55,17 @@ services:
     command: ["python", "-m", "services.tracing"]
     depends_on: [bus, recorder]
     restart: on-failure
+
+  detection:
+    <<: *sgtm
+    # endpoints and knots as calibrated scored boxes (weights: services/detection/weights)
+    command: ["python", "-m", "services.detection"]
+    depends_on: [bus, recorder]
+    restart: on-failure
+
+  cagepinch:
+    <<: *sgtm
+    # the three-member cage-pinch ensemble (weights: services/cagepinch/weights)
+    command: ["python", "-m", "services.cagepinch"]
+    depends_on: [bus, recorder]
+    restart: on-failure

@@ -88,3 +88,26 @@ def wait_services(bus, names: list[str], procs: list, timeout: float = 180.0) ->
         except MissingServices:
             if time.monotonic() > deadline:
                 raise
+
+
+@pytest.fixture(scope="session")
+def heldout_scenes():
+    """Rendered states from held-out world seeds (never trained on), two per tier, with their
+    ground truth: (CameraFrame, GroundTruth, projected centre line). Tests read the truth; the
+    services under test never do."""
+    from services.sensing.__main__ import frame_message
+    from services.world import truth as T
+    from services.world.camera import Camera
+    from services.world.world import World
+
+    w = World()
+    cam = Camera(w)
+    out = []
+    for i, (tier, seed) in enumerate([(1, 1_000_000), (2, 1_000_001), (1, 1_000_003), (3, 1_000_002), (2, 1_000_004), (3, 1_000_005)]):
+        w.reset(tier, seed)
+        P = w.cable_points()
+        gt = T.ground_truth(P, project=cam.project, image_size=(cam.width, cam.height))
+        f = cam.render(seed=seed)
+        out.append((frame_message(i, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "test"), gt, cam.project(P)))
+    cam.close()
+    return out

@@ -99,7 +99,7 @@ def recorded(tmp_path_factory):
 
 def test_up_starts_router_and_recorder_and_stops_cleanly(recorded):
     assert recorded["rc"] == 0, recorded["output"]
-    assert set(recorded["pids"]) == {"bus", "recorder", "motion", "sensing", "tracing"}
+    assert set(recorded["pids"]) == {"bus", "recorder", "motion", "sensing", "tracing", "detection", "cagepinch"}
     for line in ["bus      | alive", "recorder | alive", "recorder | stopped (exit code 0)"]:
         assert line in recorded["output"]
     # launcher output is prefixed with each entry's name

@@ -13,24 +13,8 @@ from tests.conftest import PY, spawn, stop, wait_services
 
 
 @pytest.fixture(scope="module")
-def scenes():
-    """Rendered initial states with their labels (ground truth only labels the test)."""
-    from services.sensing.__main__ import frame_message
-    from services.world import truth as T
-    from services.world.camera import Camera
-    from services.world.world import World
-
-    w = World()
-    cam = Camera(w)
-    out = []
-    for tier, seed in ((1, 1_000_000), (2, 1_000_001), (1, 1_000_003)):
-        w.reset(tier, seed)
-        P = w.cable_points()
-        gt = T.ground_truth(P, project=cam.project, image_size=(cam.width, cam.height))
-        f = cam.render(seed=seed)
-        out.append((frame_message(seed, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "test"), gt, cam.project(P)))
-    cam.close()
-    return out
+def scenes(heldout_scenes):
+    return heldout_scenes[:3]
 
 
 def _request(frame, start, mode, boxes):

@@ -258,12 +258,12 @@ def calibrate(model, val) -> tuple[D.Calibration, dict]:
 
 
 def train(data: str, val: str | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
-          threads: int, log=print) -> dict:
+          threads: int, init: str | None = None, log=print) -> dict:
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     train_s, val_s = split_held_out(load_split(data), load_split(val) if val else [])
-    model = D.CenterNetLite()
+    model = D.load(Path(init))[0] if init else D.CenterNetLite()  # continue from earlier weights
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = cosine_with_warmup(opt, steps)
     t0 = time.time()
@@ -284,7 +284,7 @@ def train(data: str, val: str | None, out: Path, steps: int, batch: int, crop: i
         bar.set_postfix(loss=f"{ema:.3f}")
     model.eval()
     calib, at99 = calibrate(model, val_s)
-    meta = {"train_frames": len(train_s), "val_frames": len(val_s), "steps": steps, "batch": batch, "crop": crop,
+    meta = {"init": init, "train_frames": len(train_s), "val_frames": len(val_s), "steps": steps, "batch": batch, "crop": crop,
             "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val}
     D.save(model, calib, out, meta)
     log(json.dumps(meta, indent=2))
@@ -294,11 +294,13 @@ def train(data: str, val: str | None, out: Path, steps: int, batch: int, crop: i
 def add_args(p: argparse.ArgumentParser) -> None:
     add_common_args(p, str(D.WEIGHTS), steps=3000, batch=8)
     p.add_argument("--crop", type=int, default=256, help="training crop side (the network is fully convolutional)")
+    p.add_argument("--init", default=None, help="continue training from these weights")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads)
+        train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
+              args.init)
     except FileNotFoundError as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2

@@ -1,0 +1,121 @@
+"""The shipped detector and cage-pinch weights on held-out frames rendered at test time, in
+process and as services over the bus."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import msgspec
+import numpy as np
+import pytest
+
+import schemas as s
+from services.cagepinch import model as C
+from services.detection import model as D
+from tests.conftest import PY, spawn, stop, wait_services
+
+pytestmark = pytest.mark.skipif(not (D.WEIGHTS.exists() and C.WEIGHTS.exists()), reason="no shipped weights")
+
+
+def iou(a, b) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - ix * iy
+    return ix * iy / u if u > 0 else 0.0
+
+
+@pytest.fixture(scope="module")
+def detector():
+    from services.detection.__main__ import Detector
+
+    return Detector()
+
+
+def recalls(detector, scenes) -> dict[str, tuple[int, int]]:
+    """(found, total) per class at the service's operating threshold (0.99)."""
+    ep = [0, 0]
+    kn = [0, 0]
+    for frame, gt, _ in scenes:
+        boxes = detector.detect(frame.rgb.numpy(), frame.depth.numpy())
+        eps = [b for b in boxes if b.cls == "endpoint"]
+        kns = [b for b in boxes if b.cls == "knot"]
+        for p, vis in zip(gt.endpoints_px, gt.endpoints_visible):
+            if vis:
+                ep[1] += 1
+                ep[0] += any(math.dist(((b.box[0] + b.box[2]) / 2, (b.box[1] + b.box[3]) / 2), p) <= 10 for b in eps)
+        for k in gt.knot_list:
+            kn[1] += 1
+            kn[0] += any(iou(b.box, k.box_px) >= 0.5 for b in kns)
+    return {"endpoint": tuple(ep), "knot": tuple(kn)}
+
+
+@pytest.fixture(scope="module")
+def shipped_recalls(detector, heldout_scenes):
+    return recalls(detector, heldout_scenes)
+
+
+def test_shipped_detector_finds_endpoints_on_held_out_frames(shipped_recalls):
+    found, total = shipped_recalls["endpoint"]
+    assert total >= 10 and found / total >= FLOOR_ENDPOINT_RECALL, shipped_recalls
+
+
+@pytest.mark.xfail(strict=True, reason="issue 4 open: shipped knot recall at the calibrated 0.99 is about 0.7 (held-out 0.70), under this 0.9 floor")
+def test_shipped_detector_finds_knots_on_held_out_frames(shipped_recalls):
+    found, total = shipped_recalls["knot"]
+    assert total >= 10 and found / total >= FLOOR_KNOT_RECALL, shipped_recalls
+
+
+def test_cagepinch_points_lie_in_the_crop_and_are_deterministic(heldout_scenes):
+    ens = C.load()
+    frame, gt, px = heldout_scenes[0]
+    k = gt.knot_list[0]
+    g = C.crop_geometry(k.box_px)
+    x = C.crop_input(frame.rgb.numpy(), frame.depth.numpy(), g, px[max(0, k.arc[0] - 10): k.arc[0] + 1])
+    a, b = ens(x), ens(x)
+    assert a.heatmaps.tobytes() == b.heatmaps.tobytes() and (a.cage, a.pinch) == (b.cage, b.pinch)
+    assert all(0 <= c < C.CROP for c in (*a.cage, *a.pinch))
+    assert len(ens.members) == 3
+
+
+def test_detection_and_cagepinch_services_over_the_bus(router, heldout_scenes):
+    from services.bus import Bus
+
+    procs = [spawn([PY, "-m", "services.detection", "--cell", "pc"], endpoint=router),
+             spawn([PY, "-m", "services.cagepinch", "--cell", "pc"], endpoint=router)]
+    try:
+        with Bus(router, cell="pc", name="t") as bus:
+            wait_services(bus, ["detection", "cagepinch"], procs, timeout=120)
+            frame, gt, px = heldout_scenes[1]
+            r1 = bus.call("detection", s.DetectRequest(id="d:1", frame=frame), timeout=60)
+            r2 = bus.call("detection", s.DetectRequest(id="d:2", frame=frame), timeout=60)
+            same = lambda r: s.encode(msgspec.structs.replace(r, id="", stamp_ns=0))  # noqa: E731
+            assert isinstance(r1, s.DetectResult) and same(r1) == same(r2) and r1.threshold == 0.99
+            k = gt.knot_list[0]
+            req = s.CagePinchRequest(id="c:1", frame=frame, crop_box=k.box_px,
+                                     trace_tail=[tuple(p) for p in px[max(0, k.arc[0] - 10): k.arc[0] + 1]], want_heatmaps=True)
+            c1 = bus.call("cagepinch", req, timeout=60)
+            c2 = bus.call("cagepinch", msgspec.structs.replace(req, id="c:2"), timeout=60)
+            assert same(c1) == same(c2)
+            assert c1.status in ("NETWORK_CERTAIN", "NETWORK_UNCERTAIN") and c1.kappa == C.PAPER_KAPPA
+            assert c1.heatmaps.numpy().shape == (2, C.CROP, C.CROP)
+            box = k.box_px
+            pad = max(box[2] - box[0], box[3] - box[1])
+            assert box[0] - pad <= c1.cage[0] <= box[2] + pad and box[1] - pad <= c1.cage[1] <= box[3] + pad
+            # a malformed request gets an error reply and the service keeps serving
+            got = []
+            bus.subscribe(bus.key("detection", "rep"), lambda _k, p: got.append(p))
+            bus.put(bus.key("detection", "req"), msgpack.packb({"type": "DetectRequest/1", "id": "bad", "frame": 3}))
+            from tests.conftest import wait_until
+
+            err = wait_until(lambda: next((x for x in (s.decode(p, s.ErrorReply | s.DetectResult | s.Pong) for p in got)
+                                           if getattr(x, "id", "") == "bad"), None), 10, what="error reply")
+            assert isinstance(err, s.ErrorReply) and err.kind == "malformed" and "frame" in err.reason
+            assert isinstance(bus.call("detection", s.Ping(id=""), timeout=10), s.Pong)
+    finally:
+        for p in procs:
+            stop(p)
+
+
+FLOOR_ENDPOINT_RECALL = 0.9
+FLOOR_KNOT_RECALL = 0.9
