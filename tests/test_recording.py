@@ -100,10 +100,10 @@ def recorded(tmp_path_factory):
 def test_up_starts_router_and_recorder_and_stops_cleanly(recorded):
     assert recorded["rc"] == 0, recorded["output"]
     assert set(recorded["pids"]) == {"bus", "recorder", "motion", "sensing", "tracing", "detection", "cagepinch"}
-    for line in ["bus      | alive", "recorder | alive", "recorder | stopped (exit code 0)"]:
-        assert line in recorded["output"]
+    for name, what in [("bus", "alive"), ("recorder", "alive"), ("recorder", r"stopped \(exit code 0\)")]:
+        assert re.search(rf"^{name}\s+\| {what}$", recorded["output"], re.M), (name, what)
     # launcher output is prefixed with each entry's name
-    assert re.search(r"^recorder \| INFO recorder: recording sgtm/\*\* to ", recorded["output"], re.M)
+    assert re.search(r"^recorder\s+\| INFO recorder: recording sgtm/\*\* to ", recorded["output"], re.M)
 
 
 def test_sigterm_leaves_no_child_behind(recorded):
@@ -219,7 +219,7 @@ def test_launcher_restarts_a_dead_service_per_policy(endpoint, tmp_path):
         up.wait_ready()
         first = up.pids()["echo"]
         os.kill(first, signal.SIGKILL)
-        wait_until(lambda: "echo     | exited with code -9; restarting" in up.text(), 10, what="restart notice")
+        wait_until(lambda: re.search(r"^echo\s+\| exited with code -9; restarting", up.text(), re.M), 10, what="restart notice")
         wait_until(lambda: up.pids()["echo"] != first, 10, what="echo restarted")
         with Bus(endpoint, name="t") as bus:
             bus.wait_for(["echo"], timeout=20)
