@@ -23,6 +23,7 @@ from services.cagepinch import model as C
 from services.detection.train import load_split, read_frame
 from services.nets import set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
+from services.nets.training import step as train_step
 
 TARGET_SIGMA = 2.0  # crop pixels
 TAIL_VERTICES = 10  # the incoming segment: this many centre-line vertices before the knot
@@ -149,11 +150,7 @@ def train_member(exs, steps: int, batch: int, lr: float, seed: int, label: str) 
         logits = net(x)
         # positives are rare: weight the Gaussian targets up
         loss = F.binary_cross_entropy_with_logits(logits, y, pos_weight=torch.tensor(50.0))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
+        ema = train_step(opt, sched, loss, ema)
         bar.set_postfix(loss=f"{ema:.4f}")
     net.eval()
     return net

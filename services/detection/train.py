@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from services.detection import model as D
 from services.nets import set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
+from services.nets.training import step as train_step
 
 MATCH_PX = 10.0  # an endpoint box is right when its centre is this close (at 640 px width)
 MATCH_IOU = 0.5  # a knot box is right at this IoU
@@ -276,11 +277,7 @@ def train(data: str, val: str | None, out: Path, steps: int, batch: int, crop: i
         b = make_batch([train_s[i] for i in idx], rng, (crop, crop))
         model.train()
         loss = batch_loss(model, b)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        ema = loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
+        ema = train_step(opt, sched, loss, ema)
         bar.set_postfix(loss=f"{ema:.3f}")
     model.eval()
     calib, at99 = calibrate(model, val_s)

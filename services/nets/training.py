@@ -32,3 +32,12 @@ def add_common_args(p: argparse.ArgumentParser, weights: str, steps: int, batch:
     p.add_argument("--lr", type=float, default=3e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch threads (more only on an idle machine: busy OpenMP threads on shared cores slow each other many times over)")
+
+
+def step(opt: torch.optim.Optimizer, sched, loss: torch.Tensor, ema: float | None) -> float:
+    """One optimiser step; returns the running mean of the loss shown on the progress bar."""
+    opt.zero_grad()
+    loss.backward()
+    opt.step()
+    sched.step()
+    return loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()

@@ -12,7 +12,6 @@ import numpy as np
 
 import mujoco
 
-from . import geometry as G
 from . import knots as K
 from . import model as M
 from .reach import DEFAULT_SPEED, MAX_SPEED, arm_index, reachable
@@ -482,6 +481,14 @@ class World:
         t = self.move(a, above, speed, yaw=yaw, check=False)
         return t + self.move(a, target, min(speed, APPROACH_SPEED), yaw=yaw, check=False)
 
+    def _aim(self, point) -> tuple[np.ndarray, np.ndarray, float]:
+        """The target as an array, the nearest cable point and the jaws' yaw along the cable there."""
+        p = np.asarray(point, float)
+        _, k, _, c = self.nearest_cable_point(p)
+        P = self.cable_points()
+        tang = P[k + 1] - P[k]
+        return p, c, float(np.arctan2(tang[1], tang[0]))
+
     def pinch(self, arm, point, speed: float = DEFAULT_SPEED, approach: bool = True,
               check: bool = True) -> GraspResult:
         """Go to `point` ((x, y) from above, or (x, y, z)) and close the jaws tight. Grasps the
@@ -490,11 +497,7 @@ class World:
         a = arm_index(arm)
         if self.mode[a] != MODE_OPEN:
             return GraspResult(False, 0.0, np.inf, -1, "gripper not open")
-        p = np.asarray(point, float)
-        dist, k, _, c = self.nearest_cable_point(p)
-        P = self.cable_points()
-        tang = P[k + 1] - P[k]
-        yaw = float(np.arctan2(tang[1], tang[0]))
+        p, c, yaw = self._aim(point)
         target = np.array([p[0], p[1], c[2]]) if p.shape[0] == 2 else p.copy()
         if check and not reachable(a, target):
             raise Unreachable(f"arm {M.ARM_NAMES[a]}: pinch at {np.round(target, 3).tolist()} out of reach")
@@ -535,11 +538,8 @@ class World:
         a = arm_index(arm)
         if self.mode[a] != MODE_OPEN:
             return GraspResult(False, 0.0, np.inf, -1, "gripper not open")
-        p = np.asarray(point, float)
-        dist, k, _, c = self.nearest_cable_point(p)
-        P = self.cable_points()
-        tang = P[k + 1] - P[k]
-        yaw = float(np.arctan2(tang[1], tang[0]))
+        p, c, yaw = self._aim(point)
+        P = self.cable_points()  # before the approach: the cable the jaws came down on
         target = np.array([p[0], p[1], max(c[2], M.TABLE_TOP_Z + M.CABLE_RADIUS)]) \
             if p.shape[0] == 2 else p.copy()
         if check and not reachable(a, target):
