@@ -31,7 +31,8 @@ services:
 
   recorder:
     <<: *sgtm
-    command: ["sgtm", "record", "--out", "${SGTM_RECORD:-runs/recording.mcap}"]
+    # records this cell's keys only: cells that share a bus keep one recording each
+    command: ["sgtm", "record", "--out", "${SGTM_RECORD:-runs/recording.mcap}", "--keys", "sgtm/${SGTM_CELL:-default}/**"]
     depends_on: [bus]
     restart: on-failure
 
@@ -68,4 +69,11 @@ services:
     # the three-member cage-pinch ensemble (weights: services/cagepinch/weights)
     command: ["python", "-m", "services.cagepinch"]
     depends_on: [bus, recorder]
+    restart: on-failure
+
+  orchestrator:
+    <<: *sgtm
+    # the SGTM 2.0 policy: answers RunRollout requests (`sgtm run`, `sgtm bench`)
+    command: ["python", "-m", "orchestrator"]
+    depends_on: [motion, sensing, tracing, detection, cagepinch]
     restart: on-failure

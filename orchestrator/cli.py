@@ -44,6 +44,12 @@ def build_parser() -> argparse.ArgumentParser:
     from orchestrator import eval_perception
 
     eval_perception.add_parser(sub)
+    from orchestrator import run_cli
+
+    run_cli.add_parser(sub)
+    from orchestrator import bench
+
+    bench.add_parser(sub)
     return p
 
 
@@ -87,6 +93,14 @@ def main(argv: list[str] | None = None) -> int:
         from orchestrator import eval_perception
 
         return eval_perception.run(args)
+    if args.cmd == "run":
+        from orchestrator import run_cli
+
+        return run_cli.run(args)
+    if args.cmd == "bench":
+        from orchestrator import bench
+
+        return bench.run(args)
     raise AssertionError(args.cmd)
 
 

@@ -52,10 +52,11 @@ class Child:
 
 class Launcher:
     def __init__(self, compose_file: str | Path, env: dict[str, str], out: IO[str] = sys.stdout,
-                 cwd: str | Path | None = None):
+                 cwd: str | Path | None = None, with_router: bool = True):
         self.compose_file = Path(compose_file)
         self.env = env
-        self.entries = start_order(load(self.compose_file, env))
+        # without the router: another stack's router (or the benchmark's) carries this cell
+        self.entries = [e for e in start_order(load(self.compose_file, env)) if with_router or not e.is_router]
         width = max(len(e.name) for e in self.entries)
         self.width = width
         self.children = [Child(e, COLORS[i % len(COLORS)]) for i, e in enumerate(self.entries)]

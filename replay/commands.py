@@ -151,6 +151,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     pp.add_argument("--key", action="append", default=None, help="only keys matching this key expression; repeatable")
     pp.add_argument("--to-cell", default=None, help="publish into another cell's keys")
 
+    pg = rs.add_parser("regress", help="re-run the recorded perception requests through today's services; report differing replies")
+    pg.add_argument("file")
+    pg.add_argument("--bus", default=None, help="use perception services already running on this bus (default: start them on a private one)")
+    pg.add_argument("--cell", default=None, help="with --bus: the services' cell (default: $SGTM_CELL or 'default')")
+    pg.add_argument("--json", action="store_true")
+
+    pv = rs.add_parser("view", help="export a recorded rollout to rerun (.rrd) with a blueprint")
+    pv.add_argument("file")
+    pv.add_argument("--out", required=True, help="the .rrd file to write")
+    pv.add_argument("--cell", default=None, help="the cell to show when the recording holds several")
+
 
 def run(args: argparse.Namespace) -> int:
     try:
@@ -166,6 +177,14 @@ def run(args: argparse.Namespace) -> int:
                 raise SystemExit("--rate must be positive")
             play(args.file, args.bus, None if args.as_fast_as_possible else args.rate, key=args.key, to_cell=args.to_cell)
             return 0
+        if args.replay_cmd == "regress":
+            from replay import regress
+
+            return regress.main(args)
+        if args.replay_cmd == "view":
+            from replay import rerun_view
+
+            return rerun_view.main(args)
     except RecordingError as e:
         print(f"sgtm replay: {e}", file=sys.stderr)
         return 2

@@ -38,6 +38,8 @@ TOPICS: dict[str, dict[str, Any]] = {
         "truth": m.GroundTruth,  # evaluation only
     },
     "orchestrator": {
+        "req": Union[m.RunRollout, m.Ping],
+        "rep": Union[m.RolloutReport, m.Pong, m.ErrorReply],
         "decision": m.PolicyDecision,
         "status": m.RolloutStatus,
     },

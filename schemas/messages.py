@@ -137,6 +137,7 @@ class CagePinchRequest(Message, kw_only=True, tag="CagePinchRequest/1"):
     crop_box: BoxXYXY  # the knot's box, pixels
     trace_tail: list[Pixel]  # the trace's last points, entering the knot
     want_heatmaps: bool = False
+    members: int = 0  # ensemble members to combine, first N; 0: all (1: the -U ablation)
 
 
 class CagePinchResult(Message, kw_only=True, tag="CagePinchResult/1"):
@@ -299,15 +300,62 @@ class PolicyDecision(Message, kw_only=True, tag="PolicyDecision/1"):
     robot_time_s: float = 0.0
 
 
+RolloutState = Literal["starting", "running", "done", "timeout", "error", "stuck", "cut"]
+FailureMode = Literal["A", "B", "C", "D"]  # the paper's: timeout, off workspace, false DONE, system
+
+
 class RolloutStatus(Message, kw_only=True, tag="RolloutStatus/1"):
     cell: str
     tier: int
     seed: int
     policy: str
-    state: Literal["starting", "running", "done", "timeout", "error"]
+    state: RolloutState
     step: int = 0
     robot_time_s: float = 0.0
     wall_time_s: float = 0.0
+    detail: str = ""
+
+
+class RunRollout(Message, kw_only=True, tag="RunRollout/1"):
+    """Ask the orchestrator for one rollout: reset the world to (tier, seed), untangle."""
+
+    id: str
+    tier: int
+    seed: int
+    policy: str = "sgtm2"
+    time_limit_s: float = 900.0  # robot time
+    perception_charge_s: float = 1.0  # robot time charged per perception call
+    max_steps: int = 0  # 0: no limit but time; N: cut the rollout after N steps (tests)
+
+
+class StepRecord(msgspec.Struct, forbid_unknown_fields=True):
+    step: int
+    branch: str
+    primitives: list[str]
+    robot_time_s: float  # this step's robot time: motions plus perception charges
+    wall_time_s: float
+
+
+class RolloutReport(Message, kw_only=True, tag="RolloutReport/1"):
+    """One rollout's result, its metrics taken from the world's ground truth."""
+
+    id: str
+    cell: str
+    tier: int
+    seed: int
+    policy: str
+    state: RolloutState
+    untangled: bool
+    done: bool
+    knots_initial: int
+    knots_over_time: list[tuple[float, int]]  # (robot time s, knots) after each motion
+    robot_time_s: float
+    wall_time_s: float
+    actions: int  # primitives executed, the reset not counted
+    failure_mode: Optional[FailureMode] = None
+    done_time_s: Optional[float] = None
+    steps: list[StepRecord] = []
+    calls: dict[str, int] = {}  # requests sent per service
     detail: str = ""
 
 
@@ -334,6 +382,8 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     GroundTruth,
     PolicyDecision,
     RolloutStatus,
+    RunRollout,
+    RolloutReport,
 )
 
 BY_TAG: dict[str, type[Message]] = {m.__struct_config__.tag: m for m in ALL_MESSAGES}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import hashlib
 import logging
 import os
 import signal
@@ -37,6 +38,7 @@ class Service:
         if self.request_type is None:
             raise ValueError(f"no request type declared for service {name!r} in schemas/keys.py")
         self.served = 0
+        self._answered: dict[bytes, Message] = {}  # recent replies by request digest (retries)
 
     def handle(self, payload: bytes) -> Message:
         header = codec.peek(payload)
@@ -70,7 +72,16 @@ class Service:
 
     def _work(self, sub) -> None:
         for sample in sub:
-            reply = self.handle(sample.payload.to_bytes())
+            payload = sample.payload.to_bytes()
+            # a retry (the same bytes: id and stamp) of a request already handled gets the same
+            # reply again, so a motion is executed at most once
+            seen = hashlib.blake2b(payload, digest_size=16).digest()
+            reply = self._answered.get(seen)
+            if reply is None:
+                reply = self.handle(payload)
+                self._answered[seen] = reply
+                while len(self._answered) > 64:
+                    self._answered.pop(next(iter(self._answered)))
             self.bus.publish(self.name, "rep", reply)
             self.served += 1
 
@@ -104,9 +115,10 @@ def run_service(
     description: str = "",
     add_args: Callable[[argparse.ArgumentParser], None] | None = None,
     request_type: Any = None,
+    prog: str | None = None,
 ) -> int:
     """The whole life of a service process: parse args, connect, serve until SIGINT/SIGTERM."""
-    p = argparse.ArgumentParser(prog=f"python -m services.{name}", description=description)
+    p = argparse.ArgumentParser(prog=prog or f"python -m services.{name}", description=description)
     add_bus_args(p)
     if add_args:
         add_args(p)

@@ -40,6 +40,10 @@ class RemoteError(BusError):
         super().__init__(f"{service} answered with an error ({kind}): {reason}")
 
 
+class ServiceGone(BusError):
+    """The service lost its liveliness while a call to it was waiting."""
+
+
 class MissingServices(BusError):
     def __init__(self, missing: list[str], cell: str, waited_s: float):
         self.missing = missing
@@ -209,11 +213,14 @@ class Bus:
 
     # --- request / reply ----------------------------------------------------------------------
 
-    def call(self, service: str, request: Message, timeout: float = 10.0, reply_type: Any = None) -> Any:
+    def call(self, service: str, request: Message, timeout: float = 10.0, reply_type: Any = None,
+             watch_s: float | None = None) -> Any:
         """Send `request` on `<service>/req`, wait for the reply with its id on `<service>/rep`.
 
         Returns the decoded result; raises RemoteError for an error reply and BusTimeout when no
-        reply comes within `timeout` seconds.
+        reply comes within `timeout` seconds. With `watch_s`, the service's liveliness is checked
+        every `watch_s` seconds while waiting, and ServiceGone raised as soon as it is gone (a
+        long call to a dead service fails in seconds, not at its timeout).
         """
         with self._lock:
             caller = self._callers.get(service)
@@ -226,7 +233,7 @@ class Bus:
             caller.pending[rid] = slot
         try:
             self.put(self.key(service, "req"), codec.encode(request))
-            if not slot.event.wait(timeout):
+            if not self._wait_reply(slot, service, timeout, watch_s):
                 raise BusTimeout(
                     f"no reply from {service} to {type(request).__name__} {request.id} within "
                     f"{timeout:g} s on {self.key(service, 'rep')} (is {service} running in cell "
@@ -240,6 +247,18 @@ class Bus:
         if isinstance(reply, ErrorReply):
             raise RemoteError(service, reply.reason, reply.kind)
         return reply
+
+    def _wait_reply(self, slot: _Pending, service: str, timeout: float, watch_s: float | None) -> bool:
+        if not watch_s:
+            return slot.event.wait(timeout)
+        deadline = time.monotonic() + timeout
+        while not slot.event.wait(max(0.0, min(watch_s, deadline - time.monotonic()))):
+            if time.monotonic() >= deadline:
+                return False
+            if service not in self.alive(timeout=min(1.0, watch_s)) and not slot.event.is_set():
+                raise ServiceGone(f"{service} in cell {self.cell!r} lost its liveliness while a call to it waited "
+                                  f"(did it crash? see its log)")
+        return True
 
     # --- liveliness ---------------------------------------------------------------------------
 

@@ -27,7 +27,7 @@ class CagePinch:
         f = req.frame
         g = C.crop_geometry(req.crop_box)
         x = C.crop_input(f.rgb.numpy(), f.depth.numpy(), g, np.asarray(req.trace_tail, float).reshape(-1, 2))
-        o = self.ens(x, self.members)
+        o = self.ens(x, req.members or self.members)
         cage, pinch = g.to_frame(o.cage), g.to_frame(o.pinch)
         certain = o.cage_score * o.pinch_score >= self.kappa
         return m.CagePinchResult(

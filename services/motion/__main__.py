@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+import zlib
 
 import msgspec
 import numpy as np
@@ -30,7 +31,8 @@ class SimMotion:
 
         self.bus = bus
         self.world = World()
-        self.seq = 0
+        self.seq = 0  # every state published, for FrameRequest.min_state_seq
+        self.since_reset = 0  # states since the last reset: the scene's look depends on it, not on seq
         self.tier, self.seed = tier, seed
         self.world.reset(tier, seed)
         self.publish_state()
@@ -39,12 +41,13 @@ class SimMotion:
         from services.world.truth import ground_truth
 
         self.seq += 1
+        self.since_reset += 1
         w = self.world
         cable = w.cable_points()
         state = {k: Array.of(np.asarray(v)) for k, v in w.get_state().items()}
         self.bus.publish("motion", "state", m.SimState(seq=self.seq, sim_time_s=float(w.sim_time), tier=self.tier,
                                                        seed=self.seed, cable=Array.of(cable), state=state,
-                                                       render_seed=self.seed))
+                                                       render_seed=zlib.crc32(f"{self.seed}:{self.since_reset}".encode())))
         self.bus.publish("motion", "truth", ground_truth(cable, seq=self.seq, sim_time_s=float(w.sim_time)))
         return self.seq
 
@@ -52,7 +55,7 @@ class SimMotion:
         from services.motion.primitives import execute
 
         if isinstance(cmd, m.ResetWorld):
-            self.tier, self.seed = cmd.tier, cmd.seed
+            self.tier, self.seed, self.since_reset = cmd.tier, cmd.seed, 0
         result = execute(self.world, cmd)
         log.info("%s %s: %s %.2f s%s", cmd.id, result.primitive, result.status, result.robot_time_s,
                  f" ({result.reason})" if result.reason else "")

@@ -13,13 +13,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from schemas import messages as m
-from services.world.reach import ARM_Z_MAX, DEFAULT_SPEED, reachable
+from services.robot import ARM_Z_MAX, DEFAULT_SPEED, MAX_SEPARATION, WORKSPACE_CENTRE, reachable
 from services.world.world import Unreachable, World
 
 ARMS = ("left", "right")
 LIFT_CLEAR = 0.05  # how high a gripper carries the cable when it drags it (exposure)
 LAYOUT_Z = 0.02  # the height at which a gripper lets the cable go on the table
-MAX_SEPARATION = 1.05  # the grippers cannot be farther apart than this (two 0.56 m arms)
 
 
 class Refusal(ValueError):
@@ -131,6 +130,13 @@ def cage_pinch_dilation(world: World, cage, pinch, separation: float, cage_arm: 
     return out
 
 
+def _highest_reachable(arm: str, p: np.ndarray, z: float) -> np.ndarray:
+    """Straight up from a grasp, as high as `z` or as the arm reaches there."""
+    while z > LAYOUT_Z + 0.05 and not reachable(arm, np.array([p[0], p[1], z])):
+        z -= 0.01
+    return np.array([p[0], p[1], z])
+
+
 def reidemeister_path(left, right, lift: float, spread: float) -> list[dict[str, np.ndarray]]:
     """Waypoints of a Reidemeister move after the grasps: up and out into a large U, then
     the wide U-shaped lay-out. Every waypoint is checked for reach before anything moves."""
@@ -140,11 +146,11 @@ def reidemeister_path(left, right, lift: float, spread: float) -> list[dict[str,
     if not 0.1 <= spread <= MAX_SEPARATION:
         raise Refusal(f"spread {spread} m outside [0.1, {MAX_SEPARATION}] m")
     z = _clamp_height(lift)
-    yc = 0.05  # pull toward the middle of the table, in front of the robot
+    yc = float(WORKSPACE_CENTRE[1])  # pull toward the middle of the table, in front of the robot
     half = spread / 2
     while half > 0.05 and not (reachable("left", np.array([-half, yc, z])) and reachable("right", np.array([half, yc, z]))):
         half -= 0.01  # as wide as the arms allow
-    rise = {"left": np.array([l[0], l[1], z]), "right": np.array([r[0], r[1], z])}
+    rise = {"left": _highest_reachable("left", l, z), "right": _highest_reachable("right", r, z)}
     out_ = {"left": np.array([-half, yc, z]), "right": np.array([half, yc, z])}
     yl = 0.2
     while yl > yc and not (reachable("left", np.array([-half, yl, LAYOUT_Z])) and reachable("right", np.array([half, yl, LAYOUT_Z]))):

@@ -14,7 +14,6 @@ import json
 import logging
 import sys
 import threading
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -65,8 +64,9 @@ class SimSensing:
 
             self.camera = Camera(self.world, *self.size)
         self.world.set_state({k: a.numpy() for k, a in state.state.items()})
-        # noise and lighting: a pure function of the scene seed and the state
-        f = self.camera.render(seed=zlib.crc32(f"{state.render_seed}:{state.seq}".encode()))
+        # noise and lighting: a pure function of the state's render seed (the motion service
+        # derives it from the world seed and the states since the reset)
+        f = self.camera.render(seed=state.render_seed)
         self.seq += 1
         return frame_message(self.seq, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco")
 

@@ -93,16 +93,8 @@ FINGER_OPEN = 0.012 + FINGER_HALF
 FINGER_CLOSED = CABLE_RADIUS + 0.0005 + FINGER_HALF
 
 # --- robot layout ---------------------------------------------------------------------
-# YuMi's shoulders overhang the table: each arm's base point (its shoulder projected on the
-# table top) lies 0.25 m either side of the centre line, 0.175 m in from the near edge
-# (y = -0.20). With a 0.56 m reach sphere around each base, 94% of the 1.2 m x 0.75 m
-# surface lies within reach of at least one arm (`reach.table_coverage()`); what is out of
-# reach are the two far corners and the outer ends of the cardboard strips.
-ARM_NAMES = ("left", "right")
-ARM_BASES = np.array([[-0.25, -0.20, TABLE_TOP_Z], [0.25, -0.20, TABLE_TOP_Z]])
-ARM_REACH = 0.56
-ARM_Z_MAX = 0.45            # highest gripper position above the table top
-ARM_Z_MIN = TABLE_TOP_Z     # lowest (the fingertips touch the foam)
+# The arms' reach and speeds are the robot's, in services/robot.
+from services.robot import ARM_BASES, ARM_NAMES, ARM_REACH, ARM_Z_MAX, ARM_Z_MIN  # noqa: E402,F401
 HAND_HOME = np.array([[-0.22, -0.40, 0.12], [0.22, -0.40, 0.12]])   # seen at the image bottom
 PARK = np.array([[-1.0, 0.0, -3.0], [1.0, 0.0, -3.0]])             # unused cages
 PARK_FLOOR = np.array([[-1.0, 0.5, -3.0], [1.0, 0.5, -3.0]])

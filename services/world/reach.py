@@ -1,35 +1,13 @@
-"""YuMi-like reach and speed limits of the two arms (see model.py for the layout)."""
+"""Reach and speed limits of the two arms (the robot's, from services.robot), and how much of
+the simulated table they cover."""
 from __future__ import annotations
 
 import numpy as np
 
-from .model import ARM_BASES, ARM_REACH, ARM_Z_MAX, ARM_Z_MIN, TABLE_HALF_X, TABLE_HALF_Y
+from services.robot import (ARM_BASES, ARM_REACH, ARM_Z_MAX, ARM_Z_MIN, DEFAULT_SPEED, MAX_SPEED,  # noqa: F401
+                            MAX_WRIST_RATE, arm_index, reachable, reachable_any)
 
-MAX_SPEED = 1.0          # m/s, the fastest a primitive may ask a gripper to move
-DEFAULT_SPEED = 0.4      # m/s, the paper's code moved at about this speed
-MAX_WRIST_RATE = 6.0     # rad/s
-
-
-def arm_index(arm) -> int:
-    if arm in (0, "left", "l"):
-        return 0
-    if arm in (1, "right", "r"):
-        return 1
-    raise ValueError(f"unknown arm {arm!r}; use 0/'left' or 1/'right'")
-
-
-def reachable(arm, xyz) -> bool | np.ndarray:
-    """Whether the gripper of `arm` can reach `xyz` (shape (3,) or (K, 3)): within ARM_REACH
-    of the arm's base point and between the table top and ARM_Z_MAX."""
-    a = arm_index(arm)
-    p = np.asarray(xyz, float)
-    d = np.linalg.norm(p - ARM_BASES[a], axis=-1)
-    ok = (d <= ARM_REACH) & (p[..., 2] >= ARM_Z_MIN - 1e-3) & (p[..., 2] <= ARM_Z_MAX + 1e-9)
-    return bool(ok) if ok.ndim == 0 else ok
-
-
-def reachable_any(xyz) -> bool | np.ndarray:
-    return reachable(0, xyz) | reachable(1, xyz)
+from .model import TABLE_HALF_X, TABLE_HALF_Y
 
 
 def table_coverage(step: float = 0.01) -> float:

@@ -1,0 +1,122 @@
+"""From image pixels to the world: what the policy knows of the cable is what the frame shows.
+
+Pixels go to the world frame through the frame's depth and the camera pose; the cable's pixels
+are found by brightness (a white cable on a dark foam table, the paper's assumption), so that
+the policy can find cable that leaves the robot's reach without any state of the simulator.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from schemas import messages as m
+from services.robot import reachable, reachable_any
+
+
+def _rays(frame: m.CameraFrame, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+    K = frame.intrinsics
+    pc = np.stack([(u - K.cx) / K.fx * z, (v - K.cy) / K.fy * z, z, np.ones_like(z)], -1)
+    return (pc @ np.asarray(frame.camera_pose, float).T)[..., :3]
+
+
+def table_depth(frame: m.CameraFrame) -> float:
+    d = frame.depth.numpy()
+    return float(np.median(d[d > 0])) if (d > 0).any() else 1.0
+
+
+def deproject(frame: m.CameraFrame, uv) -> np.ndarray:
+    """One pixel to a world point: the nearest depth in a 5x5 patch (the cable's top, not the
+    table beside it), the table's depth where the patch has none."""
+    d = frame.depth.numpy()
+    h, w = d.shape
+    u, v = int(round(float(uv[0]))), int(round(float(uv[1])))
+    patch = d[max(0, v - 2): max(0, v + 3), max(0, u - 2): max(0, u + 3)]
+    z = float(patch[patch > 0].min()) if (patch > 0).any() else table_depth(frame)
+    return _rays(frame, np.array([float(uv[0])]), np.array([float(uv[1])]), np.array([z]))[0]
+
+
+def snap_to_cable(frame: m.CameraFrame, uv, radius_px: float) -> tuple[float, float]:
+    """The cable pixel nearest `uv` within `radius_px` (a predicted grasp pixel a few pixels
+    off the cable would close on nothing), else `uv` itself."""
+    u, v = float(uv[0]), float(uv[1])
+    r = int(math.ceil(radius_px))
+    mask = cable_mask(frame.rgb.numpy())
+    h, w = mask.shape
+    u0, v0 = max(0, int(u) - r), max(0, int(v) - r)
+    vs, us = np.nonzero(mask[v0: min(h, int(v) + r + 1), u0: min(w, int(u) + r + 1)])
+    if len(us) == 0:
+        return (u, v)
+    d = np.hypot(us + u0 - u, vs + v0 - v)
+    i = int(np.argmin(d))
+    return (float(us[i] + u0), float(vs[i] + v0)) if d[i] <= radius_px else (u, v)
+
+
+def grasp_point(frame: m.CameraFrame, uv, snap_px: float = 0.0) -> tuple[float, float, float]:
+    """A grasp target for a pixel (first moved onto the cable within `snap_px`): its world
+    point, no lower than the table top."""
+    if snap_px > 0:
+        uv = snap_to_cable(frame, uv, snap_px)
+    p = deproject(frame, uv)
+    return (float(p[0]), float(p[1]), float(max(p[2], 0.0)))
+
+
+def cable_mask(rgb: np.ndarray) -> np.ndarray:
+    """Bright cable on a dark table: a threshold halfway between the table and the cable."""
+    gray = rgb.astype(np.float32).mean(-1) if rgb.ndim == 3 else rgb.astype(np.float32)
+    table = float(np.median(gray))
+    bright = float(np.percentile(gray, 99.7))
+    return gray > table + max(0.5 * (bright - table), 40.0)
+
+
+def cable_world_points(frame: m.CameraFrame, stride: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels (K x 2, u v) of the cable, every `stride`-th, and their world points (K x 3)."""
+    mask = cable_mask(frame.rgb.numpy())
+    vs, us = np.nonzero(mask[::stride, ::stride])
+    us, vs = us * stride, vs * stride
+    d = frame.depth.numpy()
+    z = d[vs, us]
+    z = np.where(z > 0, z, table_depth(frame))
+    return np.stack([us, vs], -1).astype(float), _rays(frame, us.astype(float), vs.astype(float), z)
+
+
+def boundary_points(frame: m.CameraFrame, band_m: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
+    """Cable pixels within reach that lie within `band_m` of cable out of reach or of the
+    image border: where the cable leaves the reachable workspace, in the image."""
+    px, W = cable_world_points(frame)
+    if len(px) == 0:
+        return px, W
+    at_table = W.copy()
+    at_table[:, 2] = np.clip(at_table[:, 2], 0.0, 0.05)
+    inside = reachable_any(at_table)
+    h, w = frame.depth.shape
+    border = (px[:, 0] < 6) | (px[:, 1] < 6) | (px[:, 0] > w - 7) | (px[:, 1] > h - 7)
+    out = ~inside | border
+    if not out.any():
+        return px[:0], W[:0]
+    cand = np.nonzero(inside & ~border)[0]
+    if len(cand) == 0:
+        return px[:0], W[:0]
+    far = W[out][:, :2]
+    near = np.array([np.min(np.linalg.norm(far - W[i, :2], axis=1)) for i in cand])
+    keep = cand[near <= band_m]
+    return px[keep], W[keep]
+
+
+def pull_toward_centre(grasp: np.ndarray, centre: np.ndarray, distance: float) -> tuple[str, np.ndarray] | None:
+    """An arm and a target that move `grasp` up to `distance` toward `centre` (shortened until
+    one arm reaches both, also lifted 5 cm for the carry); None when no arm can."""
+    g = np.array([grasp[0], grasp[1], max(float(grasp[2]), 0.0)])
+    d = np.asarray(centre[:2], float) - g[:2]
+    n = float(np.linalg.norm(d))
+    if n < 1e-6:
+        return None
+    u = d / n
+    up = np.array([0.0, 0.0, 0.05])
+    for f in np.linspace(min(distance, n), 0.05, 10):
+        t = np.array([*(g[:2] + f * u), 0.02])
+        for arm in ("left", "right"):
+            if all(bool(reachable(arm, p)) for p in (g, t, g + up, t + up)):
+                return arm, t
+    return None

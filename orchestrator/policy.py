@@ -1,0 +1,286 @@
+"""The SGTM 2.0 policy (the paper's algorithm figure) and its ablation SGTM 2.0(-U).
+
+One `step` looks at the cable and acts: detect; no endpoint visible, or fewer than two and no
+knots: exposure; two endpoints and no knots: incremental Reidemeister move, detecting knots at
+its waypoints, DONE only if no view shows one; knots visible: trace from the visible
+endpoint(s) to the nearest knot; no certain trace: Reidemeister move (two endpoints) or
+exposure (one); a certain trace: cage-pinch points; NETWORK_CERTAIN: cage-pinch dilation, the
+arms pulled apart at least the traced cable length from the endpoint to the knot; else a
+partial cage-pinch dilation. Only the knot nearest an endpoint is acted on.
+
+The policy sees only what its `Cell` gives it: frames, perception replies and primitive
+results. It never reads the world's ground truth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from msgspec.structs import replace
+from typing import Protocol
+
+import numpy as np
+
+from orchestrator import pixels
+from schemas import messages as m
+from services.robot import MAX_SEPARATION, WORKSPACE_CENTRE, reachable, reachable_any
+
+TAIL_POINTS = 12  # trace points handed to the cage-pinch network (the segment entering the knot)
+SNAP_PX = 6.0  # grasp pixels move onto the nearest cable pixel this close (at 640 px width)
+KNOT_EXPOSE_CENTRE = np.array([0.0, -0.05, 0.0])  # where a knot out of reach is dragged: the bimanual middle
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    name: str = "sgtm2"
+    reidemeister_on_trace_uncertainty: bool = True
+    cagepinch_members: int = 0  # 0: the whole ensemble
+    partial_dilation: bool = True
+    intermediate_views: bool = True
+    n_stages: int = 4  # incremental Reidemeister move: stages, a view after each but the last
+    separation_margin_m: float = 0.10  # pulled apart this much beyond the traced length
+    min_separation_m: float = 0.25
+    exposure_pull_m: float = 0.30
+    reidemeister_lift_m: float = 0.35
+    reidemeister_spread_m: float = 0.9
+    # DONE needs every view free of knots scored above this (not only above the operating
+    # threshold): acting needs precision, termination needs recall. None: the operating one.
+    verify_threshold: float | None = 0.3
+
+
+POLICIES: dict[str, PolicyConfig] = {
+    "sgtm2": PolicyConfig(),
+    # the paper's ablation: no Reidemeister move on trace uncertainty, a single cage-pinch
+    # network and no partial dilation, no intermediate views in the incremental Reidemeister move
+    "sgtm2-u": PolicyConfig(name="sgtm2-u", reidemeister_on_trace_uncertainty=False, cagepinch_members=1,
+                            partial_dilation=False, intermediate_views=False, verify_threshold=None),
+}
+
+
+class Cell(Protocol):
+    """What the policy may do: look, ask perception, move, and say what it decided."""
+
+    def frame(self) -> m.CameraFrame: ...
+    def detect(self, frame: m.CameraFrame, threshold: float | None = None) -> m.DetectResult: ...
+    def trace(self, frame: m.CameraFrame, start, mode: str, targets: list[m.Box]) -> m.TraceResult: ...
+    def cagepinch(self, frame: m.CameraFrame, box, tail, members: int) -> m.CagePinchResult: ...
+    def move(self, command: m.Message) -> m.PrimitiveResult: ...
+    def decide(self, decision: m.PolicyDecision) -> None: ...
+
+
+@dataclass
+class StepOutcome:
+    decision: m.PolicyDecision
+    done: bool = False
+    primitives: list[str] = field(default_factory=list)  # the command types executed
+
+
+def centre(box) -> tuple[float, float]:
+    return ((box[0] + box[2]) / 2, (box[1] + box[3]) / 2)
+
+
+def _tag(cmd: m.Message) -> str:
+    return cmd.__struct_config__.tag
+
+
+def _pairing_reaches(a: np.ndarray, b: np.ndarray, lift: float = 0.05) -> bool:
+    """One arm reaches `a` and the other `b`, also lifted by `lift` (a dilation lifts first)."""
+    up = np.array([0.0, 0.0, lift])
+    return any(bool(reachable(x, a)) and bool(reachable(y, b)) and bool(reachable(x, a + up)) and bool(reachable(y, b + up))
+               for x, y in (("left", "right"), ("right", "left")))
+
+
+class Policy:
+    def __init__(self, cell: Cell, config: PolicyConfig, seed: int):
+        self.cell, self.cfg, self.seed = cell, config, seed
+        self.doubt = False  # the last verification saw a knot below the operating threshold
+
+    # --- one step ---------------------------------------------------------------------------
+
+    def step(self, k: int, robot_time_s: float = 0.0) -> StepOutcome:
+        self._k, self._t = k, robot_time_s
+        frame = self.cell.frame()
+        det = self.cell.detect(frame)
+        ends = sorted((b for b in det.boxes if b.cls == "endpoint"), key=lambda b: -b.score)[:2]
+        knots = [b for b in det.boxes if b.cls == "knot"]
+        seen = f"{len(ends)} endpoint(s), {len(knots)} knot(s)"
+        if not knots and self.doubt and len(ends) == 2:
+            # a view of the last verification doubted: act on the knots seen at that level
+            knots = [b for b in self.cell.detect(frame, self.cfg.verify_threshold).boxes if b.cls == "knot"]
+            seen += f", {len(knots)} at score {self.cfg.verify_threshold} after a doubtful verification"
+        self.doubt = False
+        if not ends:
+            return self._expose(frame, "no-endpoint:exposure", seen)
+        if len(ends) < 2 and not knots:
+            return self._expose(frame, "one-endpoint-no-knot:exposure", seen)
+        if not knots:
+            return self._verify(frame, ends, seen)
+        return self._untangle(frame, ends, knots, seen)
+
+    # --- branches ---------------------------------------------------------------------------
+
+    def _decide(self, branch: str, primitive: str, detail: str = "", **unc) -> m.PolicyDecision:
+        d = m.PolicyDecision(step=self._k, branch=branch, primitive=primitive, uncertainty=m.Uncertainty(**unc),
+                             detail=detail, robot_time_s=round(self._t, 3))
+        self.cell.decide(d)
+        return d
+
+    def _act(self, branch: str, cmd: m.Message | None, detail: str, **unc) -> StepOutcome:
+        if cmd is None:
+            return StepOutcome(self._decide(branch.split(":")[0] + ":none", "", detail + "; nothing to act on", **unc))
+        d = self._decide(branch, _tag(cmd), detail, **unc)
+        r = self.cell.move(cmd)
+        out = StepOutcome(d, primitives=[_tag(cmd)])
+        if r.status != "ok":
+            out.decision = replace(d, detail=f"{d.detail}; motion: {r.reason}")
+        return out
+
+    def _untangle(self, frame, ends, knots, seen) -> StepOutcome:
+        traces = [(e, self.cell.trace(frame, centre(e.box), "knot", knots)) for e in ends]
+        reaching = [(e, t) for e, t in traces if t.target >= 0 and t.paths]
+        certain = [(e, t) for e, t in reaching if t.status == "TRACE_CERTAIN"]
+        statuses = ", ".join(t.status for _, t in traces)
+        if certain:
+            e, t = min(certain, key=lambda et: et[1].length_m)
+        elif reaching and not self.cfg.reidemeister_on_trace_uncertainty:
+            e, t = min(reaching, key=lambda et: et[1].length_m)  # -U: act on the uncertain trace
+        elif len(ends) == 2:
+            return self._reidemeister(frame, ends, "trace-uncertain:reidemeister", f"{seen}; traces {statuses}",
+                                      trace="TRACE_UNCERTAIN")
+        else:
+            return self._expose(frame, "trace-uncertain:exposure", f"{seen}; traces {statuses}", trace="TRACE_UNCERTAIN")
+        knot = knots[t.target]
+        tail = t.paths[t.best][-TAIL_POINTS:]
+        cp = self.cell.cagepinch(frame, knot.box, tail, self.cfg.cagepinch_members)
+        snap = SNAP_PX * frame.intrinsics.width / 640
+        cage, pinch = (np.array(pixels.grasp_point(frame, uv, snap)) for uv in (cp.cage, cp.pinch))
+        unc = {"trace": t.status, "network": cp.status}
+        detail = (f"{seen}; trace {t.length_m:.2f} m to knot {t.target}; cage-pinch score "
+                  f"{cp.cage_score * cp.pinch_score:.2f} (kappa {cp.kappa:.2f})")
+        if not _pairing_reaches(cage, pinch):
+            return self._act("knot-out-of-reach:exposure", self._knot_exposure(frame, knot), detail, **unc)
+        if cp.status == "NETWORK_CERTAIN" or not self.cfg.partial_dilation:
+            return self._dilate(cage, pinch, t.length_m, detail, unc)
+        cmd = m.PartialCagePinchDilation(id="", cage=tuple(cage), pinch=tuple(pinch))
+        return self._act("network-uncertain:partial-cage-pinch", cmd, detail, **unc)
+
+    def _dilate(self, cage, pinch, traced_m: float, detail: str, unc: dict) -> StepOutcome:
+        """Pull the arms at least the traced length apart (so the free end passes through the
+        knot), as far as reach allows: shorter separations are tried when the arms cannot
+        stand so far apart along this axis."""
+        start = float(np.linalg.norm(cage[:2] - pinch[:2]))
+        sep = min(MAX_SEPARATION, max(traced_m + self.cfg.separation_margin_m, start + 0.05))
+        d = self._decide("certain:cage-pinch", "CagePinchDilation/1", f"{detail}; separation {sep:.2f} m", **unc)
+        while True:
+            r = self.cell.move(m.CagePinchDilation(id="", cage=tuple(cage), pinch=tuple(pinch), separation_m=round(sep, 3)))
+            if r.status == "ok" or "stand" not in r.reason or sep - 0.05 < self.cfg.min_separation_m:
+                break
+            sep -= 0.05
+        out = StepOutcome(d, primitives=["CagePinchDilation/1"])
+        if r.status != "ok":
+            out.decision = replace(d, detail=f"{d.detail}; motion: {r.reason}")
+        return out
+
+    def _endpoint_grasps(self, frame, ends) -> tuple[np.ndarray, np.ndarray] | None:
+        """Grasp points slightly down the cable from each endpoint (endpoint-mode traces),
+        left arm for the left one; None when an arm cannot reach its point."""
+        pts = []
+        for e in ends:
+            t = self.cell.trace(frame, centre(e.box), "endpoint", [])
+            uv = t.paths[t.best][-1] if t.paths and t.best >= 0 else centre(e.box)
+            pts.append(np.array(pixels.grasp_point(frame, uv, SNAP_PX * frame.intrinsics.width / 640)))
+        left, right = sorted(pts, key=lambda p: p[0])
+        if not (reachable("left", left) and reachable("right", right)):
+            return None
+        return left, right
+
+    def _reidemeister(self, frame, ends, branch, detail, **unc) -> StepOutcome:
+        g = self._endpoint_grasps(frame, ends)
+        if g is None:
+            return self._expose(frame, branch.split(":")[0] + ":endpoint-out-of-reach:exposure", detail, **unc)
+        cmd = m.ReidemeisterMove(id="", left_grasp=tuple(g[0]), right_grasp=tuple(g[1]),
+                                 lift_m=self.cfg.reidemeister_lift_m, spread_m=self.cfg.reidemeister_spread_m)
+        return self._act(branch, cmd, detail, **unc)
+
+    def _verify(self, frame, ends, seen) -> StepOutcome:
+        """The incremental Reidemeister move: the cable is looked at between stages (SGTM 2.0)
+        and after the lay-out; DONE only if no view shows a knot."""
+        g = self._endpoint_grasps(frame, ends)
+        if g is None:
+            return self._expose(frame, "no-knot:endpoint-out-of-reach:exposure", seen)
+        n = self.cfg.n_stages
+        d = self._decide("no-knot:incremental-reidemeister", "IncrementalReidemeisterStage/1", seen)
+        out = StepOutcome(d)
+        views = []
+        for s in range(n):
+            r = self.cell.move(m.IncrementalReidemeisterStage(
+                id="", left_grasp=tuple(g[0]), right_grasp=tuple(g[1]), stage=s, n_stages=n,
+                lift_m=self.cfg.reidemeister_lift_m, spread_m=self.cfg.reidemeister_spread_m))
+            out.primitives.append("IncrementalReidemeisterStage/1")
+            if r.status != "ok":
+                out.decision = replace(d, detail=f"{seen}; stage {s}: {r.reason}")
+                return out
+            if s == n - 1 or self.cfg.intermediate_views:
+                det = self.cell.detect(self.cell.frame(), self.cfg.verify_threshold)
+                views.append(sum(b.cls == "knot" for b in det.boxes))
+        seen_at = [i for i, v in enumerate(views) if v]
+        if seen_at:
+            self.doubt = True
+            obs = f"knot seen in view(s) {seen_at} of {len(views)}"
+            out.decision = self._decide("no-knot:incremental-reidemeister:knot-seen", "", obs, observation=obs)
+            return out
+        obs = f"no knot in any of {len(views)} view(s)"
+        out.decision = self._decide("no-knot:done", "", obs, observation=obs)
+        out.done = True
+        return out
+
+    # --- exposure -----------------------------------------------------------------------------
+
+    def _rng(self) -> np.random.Generator:
+        return np.random.default_rng([self.seed, self._k, 7])
+
+    def _expose(self, frame, branch, detail, **unc) -> StepOutcome:
+        return self._act(branch, self._boundary_exposure(frame), detail, **unc)
+
+    def _boundary_exposure(self, frame) -> m.Exposure | None:
+        """Pull a segment of cable that leaves the reachable workspace in the image, sampled
+        at random (seeded), toward the centre. With none in the image, the visible cable
+        farthest from the centre is pulled in instead."""
+        px, W = pixels.boundary_points(frame)
+        if len(W) == 0:
+            _, W = pixels.cable_world_points(frame)
+            if len(W):
+                W = W[reachable_any(np.clip(W, [-9, -9, 0], [9, 9, 0.05]))]
+            if len(W) == 0:
+                return None
+            dist = np.linalg.norm(W[:, :2] - WORKSPACE_CENTRE[:2], axis=1)
+            W = W[dist >= np.quantile(dist, 0.9)]
+        rng = self._rng()
+        order = rng.permutation(len(W))
+        for i in order[:20]:
+            g = W[i]
+            plan = pixels.pull_toward_centre(g, WORKSPACE_CENTRE, self.cfg.exposure_pull_m)
+            if plan:
+                return m.Exposure(id="", grasp=tuple(map(float, g)), target=tuple(map(float, plan[1])), arm=plan[0])
+        return None
+
+    def _knot_exposure(self, frame, knot: m.Box) -> m.Exposure | None:
+        """A knot out of reach: grasp the reachable cable nearest the knot, outside its box,
+        and drag it so that the knot lands in the middle of the bimanual region."""
+        px, W = pixels.cable_world_points(frame)
+        if len(W) == 0:
+            return None
+        b = knot.box
+        outside = ~((px[:, 0] >= b[0]) & (px[:, 0] <= b[2]) & (px[:, 1] >= b[1]) & (px[:, 1] <= b[3]))
+        kc = pixels.deproject(frame, centre(b))
+        cand = list(np.nonzero(outside & reachable_any(np.clip(W, [-9, -9, 0], [9, 9, 0.05])))[0])
+        if not cand:
+            return None
+        cand.sort(key=lambda i: float(np.linalg.norm(W[i, :2] - kc[:2])))
+        shift = float(np.linalg.norm(KNOT_EXPOSE_CENTRE[:2] - kc[:2]))
+        for i in cand[:10]:
+            g = W[i]
+            plan = pixels.pull_toward_centre(g, g + (KNOT_EXPOSE_CENTRE - kc), shift)
+            if plan:
+                return m.Exposure(id="", grasp=tuple(map(float, g)), target=tuple(map(float, plan[1])), arm=plan[0])
+        return None

@@ -1,0 +1,222 @@
+"""One rollout: reset the world to (tier, seed), run the policy step by step over the bus, and
+measure it the way the paper does (Task Objective and Metrics).
+
+The policy talks to the services through `BusCell`; the runner alone reads the world's ground
+truth (`motion/truth`, evaluation only) to record the knots over time, whether the cable ended
+untangled, and the failure mode. Rollout time counts as on the robot and is deterministic: the
+simulated seconds of every motion plus a fixed charge per perception call; wall time is
+measured beside it.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import Counter
+from typing import Callable
+
+import msgspec
+import numpy as np
+
+from orchestrator.policy import POLICIES, Policy
+from schemas import codec
+from schemas import messages as m
+from services.bus import Bus, BusError, BusTimeout, MissingServices, RemoteError, ServiceGone
+from services.robot import reachable_any
+
+log = logging.getLogger("sgtm.orchestrator")
+
+PERCEPTION = ("sensing", "detection", "tracing", "cagepinch")
+SERVICES = ("motion", *PERCEPTION)
+TIMEOUT_S = {"sensing": 60.0, "detection": 60.0, "tracing": 60.0, "cagepinch": 60.0, "motion": 900.0}
+MAX_IDLE_STEPS = 3  # steps in a row with nothing to act on end the rollout ("stuck")
+
+
+class SystemFailure(RuntimeError):
+    """A service did not answer after its retries, or failed: the paper's failure mode D."""
+
+
+class BusCell:
+    """The policy's cell over the bus: each call retried, each charged in robot time."""
+
+    def __init__(self, bus: Bus, perception_charge_s: float = 1.0, retries: int = 2,
+                 on_decision: Callable[[m.PolicyDecision], None] | None = None,
+                 on_motion: Callable[[m.PrimitiveResult], None] | None = None,
+                 timeouts: dict[str, float] | None = None, revive_s: float = 20.0):
+        self.bus, self.charge, self.retries = bus, perception_charge_s, retries
+        self.timeouts = TIMEOUT_S | (timeouts or {})
+        self.revive_s = revive_s
+        self.on_decision, self.on_motion = on_decision, on_motion
+        self.robot_time_s = 0.0
+        self.state_seq = 0
+        self.calls: Counter = Counter()
+
+    def call(self, service: str, request: m.Message):
+        # one id and stamp for every retry: the service answers a repeat without acting again
+        request = msgspec.structs.replace(request, id=self.bus.next_id(), stamp_ns=codec.now_ns())
+        self.calls[service] += 1
+        why = ""
+        for attempt in range(self.retries + 1):
+            try:
+                reply = self.bus.call(service, request, timeout=self.timeouts[service], watch_s=2.0)
+                break
+            except (BusTimeout, ServiceGone) as e:
+                why = str(e)
+                log.warning("%s (try %d of %d)", e, attempt + 1, self.retries + 1)
+                try:  # a service restarted by its supervisor answers the retry
+                    self.bus.wait_for([service], timeout=self.revive_s)
+                except MissingServices:
+                    pass
+            except RemoteError as e:
+                raise SystemFailure(str(e)) from None
+        else:
+            raise SystemFailure(f"{service} did not answer {type(request).__name__} after {self.retries + 1} tries: {why}")
+        if service in PERCEPTION:
+            self.robot_time_s += self.charge
+        return reply
+
+    # --- the policy's Cell -------------------------------------------------------------------
+
+    def frame(self) -> m.CameraFrame:
+        return self.call("sensing", m.FrameRequest(id="", min_state_seq=self.state_seq))
+
+    def detect(self, frame: m.CameraFrame, threshold: float | None = None) -> m.DetectResult:
+        return self.call("detection", m.DetectRequest(id="", frame=frame, threshold=threshold))
+
+    def trace(self, frame, start, mode, targets) -> m.TraceResult:
+        return self.call("tracing", m.TraceRequest(id="", frame=frame, start=tuple(map(float, start)), mode=mode,
+                                                   targets=list(targets)))
+
+    def cagepinch(self, frame, box, tail, members: int) -> m.CagePinchResult:
+        return self.call("cagepinch", m.CagePinchRequest(id="", frame=frame, crop_box=tuple(box), trace_tail=list(tail),
+                                                         want_heatmaps=True, members=members))
+
+    def move(self, command: m.Message) -> m.PrimitiveResult:
+        r = self.call("motion", command)
+        self.robot_time_s += r.robot_time_s
+        self.state_seq = max(self.state_seq, r.state_seq)
+        if self.on_motion:
+            self.on_motion(r)
+        return r
+
+    def decide(self, decision: m.PolicyDecision) -> None:
+        if self.on_decision:
+            self.on_decision(decision)
+
+
+class TruthTracker:
+    """The world's ground truth by state sequence number (evaluation only)."""
+
+    def __init__(self, bus: Bus):
+        self.by_seq: dict[int, m.GroundTruth] = {}
+        self.cv = threading.Condition()
+        bus.subscribe_typed("motion", "truth", self._on_truth)
+
+    def _on_truth(self, gt: m.GroundTruth) -> None:
+        with self.cv:
+            self.by_seq[gt.seq] = gt
+            self.cv.notify_all()
+
+    def get(self, seq: int, timeout: float = 10.0) -> m.GroundTruth:
+        with self.cv:
+            if not self.cv.wait_for(lambda: seq in self.by_seq, timeout):
+                raise SystemFailure(f"no ground truth for world state {seq} from motion within {timeout:g} s")
+            return self.by_seq[seq]
+
+
+def failure_mode(state: str, done: bool, untangled: bool, in_time: bool, final: m.GroundTruth | None) -> str | None:
+    """The paper's failure modes: A timeout, B cable or a knot outside the reachable workspace,
+    C false termination, D system error; None for a verified rollout (or one cut short)."""
+    if state == "error":
+        return "D"
+    if state == "cut":
+        return None
+    if done and untangled and in_time:
+        return None
+    if done and not untangled:
+        return "C"
+    if final is not None:
+        knot_out = any(not bool(reachable_any(np.clip(np.asarray(k.cage), [-9, -9, 0], [9, 9, 0.05]))) for k in final.knot_list)
+        if final.outside_workspace >= 0.5 or knot_out:
+            return "B"
+    return "A"
+
+
+def run_rollout(bus: Bus, req: m.RunRollout, publish: bool = True, retries: int = 2, revive_s: float = 20.0) -> m.RolloutReport:
+    if req.policy not in POLICIES:
+        raise ValueError(f"unknown policy {req.policy!r}; choose from {', '.join(POLICIES)}")
+    wall0 = time.perf_counter()
+    truth = TruthTracker(bus)
+    knots: list[tuple[float, int]] = []
+    cell = BusCell(bus, req.perception_charge_s, retries=retries, revive_s=revive_s,
+                   on_decision=(lambda d: bus.publish("orchestrator", "decision", d)) if publish else None)
+
+    def status(state: str, step: int, detail: str = "") -> None:
+        if publish:
+            bus.publish("orchestrator", "status", m.RolloutStatus(
+                cell=bus.cell, tier=req.tier, seed=req.seed, policy=req.policy, state=state, step=step,
+                robot_time_s=round(cell.robot_time_s, 3), wall_time_s=round(time.perf_counter() - wall0, 3), detail=detail))
+
+    steps: list[m.StepRecord] = []
+    state, detail, done, done_time = "running", "", False, None
+    final: m.GroundTruth | None = None
+    status("starting", 0, f"reset to tier {req.tier}, seed {req.seed}")
+    try:
+        r = cell.move(m.ResetWorld(id="", tier=req.tier, seed=req.seed))
+        if r.status != "ok":
+            raise SystemFailure(f"reset refused: {r.reason}")
+        cell.robot_time_s = 0.0  # the reset is not part of the rollout
+        final = truth.get(r.state_seq)
+        knots.append((0.0, final.knots))
+        cell.on_motion = lambda res: knots.append((round(cell.robot_time_s, 3), truth.get(res.state_seq).knots))
+        policy = Policy(cell, POLICIES[req.policy], req.seed)
+        idle = 0
+        for k in range(10**6):
+            if cell.robot_time_s >= req.time_limit_s:
+                state = "timeout"
+                break
+            if req.max_steps and k >= req.max_steps:
+                state = "cut"
+                break
+            t_robot, t_wall = cell.robot_time_s, time.perf_counter()
+            out = policy.step(k, t_robot)
+            steps.append(m.StepRecord(step=k, branch=out.decision.branch, primitives=out.primitives,
+                                      robot_time_s=round(cell.robot_time_s - t_robot, 3),
+                                      wall_time_s=round(time.perf_counter() - t_wall, 3)))
+            status("running", k + 1, out.decision.branch)
+            if out.done:
+                state, done, done_time = "done", True, round(cell.robot_time_s, 3)
+                break
+            idle = 0 if out.primitives else idle + 1
+            if idle >= MAX_IDLE_STEPS:
+                state, detail = "stuck", f"{idle} steps in a row with nothing to act on"
+                break
+        final = truth.get(cell.state_seq)
+    except (SystemFailure, BusError) as e:
+        state, detail = "error", str(e)
+        log.error("rollout ends with a system error: %s", e)
+    untangled = bool(final is not None and final.knots == 0)
+    in_time = done_time is not None and done_time <= req.time_limit_s
+    report = m.RolloutReport(
+        id=req.id, cell=bus.cell, tier=req.tier, seed=req.seed, policy=req.policy, state=state,
+        untangled=untangled, done=done, knots_initial=knots[0][1] if knots else -1, knots_over_time=knots,
+        robot_time_s=round(cell.robot_time_s, 3), wall_time_s=round(time.perf_counter() - wall0, 3),
+        actions=sum(1 for s in steps if s.primitives), failure_mode=failure_mode(state, done, untangled, in_time, final),
+        done_time_s=done_time, steps=steps, calls=dict(cell.calls), detail=detail)
+    status(state, len(steps), detail or state)
+    return report
+
+
+def report_json(r: m.RolloutReport) -> dict:
+    """The `sgtm run --json` object: the issue's keys first, then the rest of the report."""
+    from schemas import to_plain
+
+    d = to_plain(r)
+    d.pop("type", None)
+    d.pop("stamp_ns", None)
+    head = {k: d.pop(k) for k in ("untangled", "done", "knots_over_time", "robot_time_s", "wall_time_s",
+                                  "actions", "failure_mode")}
+    head["knots_over_time"] = [list(x) for x in head["knots_over_time"]]
+    return head | d
+

@@ -1,0 +1,151 @@
+"""`sgtm run --tier T --seed S [--policy P] [--record FILE] [--rerun FILE] [--json]`: one
+rollout, recorded.
+
+Uses the cell's services when they are running (`sgtm up`), else starts those of compose.yaml
+for the rollout's length (their logs go beside the recording). Resets the world to (tier,
+seed), asks the orchestrator for one rollout, and prints the result: knots over time,
+untangled or not, DONE or not, robot and wall time per step, actions, failure mode.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from schemas import messages as m
+
+EVAL_SEED_START = 1_000_000
+
+
+def add_parser(sub) -> None:
+    from orchestrator.policy import POLICIES
+
+    p = sub.add_parser("run", help="one simulated rollout, recorded")
+    p.add_argument("--tier", type=int, default=1, choices=(1, 2, 3), help="knots in series (default 1)")
+    p.add_argument("--seed", type=int, default=EVAL_SEED_START, help="world seed (default 1,000,000)")
+    p.add_argument("--policy", default="sgtm2", choices=sorted(POLICIES))
+    p.add_argument("--record", default=None, help="MCAP file to record to (default: a new file under runs/)")
+    p.add_argument("--rerun", default=None, metavar="FILE.rrd", help="also export the rollout to a rerun file")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--time-limit", type=float, default=900.0, help="robot seconds (default 900: 15 minutes)")
+    p.add_argument("--perception-charge", type=float, default=1.0, help="robot seconds per perception call (default 1)")
+    p.add_argument("--max-steps", type=int, default=0, help="cut the rollout after N steps (0: no cut)")
+    p.add_argument("--bus", default=None, help="Zenoh endpoint (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
+    p.add_argument("--cell", default=None, help="robot cell (default: $SGTM_CELL or 'default')")
+    p.add_argument("--compose", default=None, help="compose file for services it starts")
+    p.add_argument("--wait", type=float, default=180.0, help="seconds to wait for the services to come up")
+
+
+class Progress:
+    """A progress bar over the rollout's robot time, fed by orchestrator/status."""
+
+    def __init__(self, limit_s: float):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=round(limit_s), unit="robot s", desc="rollout", file=sys.stderr,
+                        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} robot s [{elapsed}] {postfix}")
+
+    def __call__(self, st: m.RolloutStatus) -> None:
+        self.bar.n = min(self.bar.total, round(st.robot_time_s))
+        self.bar.set_postfix_str(f"step {st.step}: {st.detail[:48]}")
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def rollout(bus, req: m.RunRollout, wall_limit_s: float = 4 * 3600) -> m.RolloutReport:
+    """Ask the cell's orchestrator for one rollout; ServiceGone if it dies meanwhile."""
+    return bus.call("orchestrator", req, timeout=wall_limit_s, watch_s=5.0)
+
+
+def print_report(r: m.RolloutReport, out=sys.stdout) -> None:
+    verdict = ("untangled" if r.untangled else f"{r.knots_over_time[-1][1] if r.knots_over_time else '?'} knot(s) left")
+    done = "DONE" if r.done else "no DONE"
+    fm = r.failure_mode or "-"
+    print(f"rollout tier {r.tier}, seed {r.seed}, policy {r.policy}: {verdict}, {done} ({r.state}); failure mode {fm}", file=out)
+    print(f"robot time {r.robot_time_s:.1f} s, wall time {r.wall_time_s:.1f} s, {r.actions} actions"
+          + (f", DONE at {r.done_time_s:.1f} s" if r.done_time_s is not None else ""), file=out)
+    print("knots over time: " + "  ".join(f"{t:.0f}s:{k}" for t, k in r.knots_over_time), file=out)
+    if r.steps:
+        w = max(len(s.branch) for s in r.steps)
+        print(f"{'step':>4}  {'branch':<{w}}  {'robot s':>8}  {'wall s':>7}  primitives", file=out)
+        for s in r.steps:
+            prims = ", ".join(sorted({p.split('/')[0] + (f' x{s.primitives.count(p)}' if s.primitives.count(p) > 1 else '') for p in s.primitives}))
+            print(f"{s.step:>4}  {s.branch:<{w}}  {s.robot_time_s:>8.1f}  {s.wall_time_s:>7.1f}  {prims}", file=out)
+    if r.detail:
+        print(f"detail: {r.detail}", file=out)
+
+
+def run(args) -> int:
+    from orchestrator.launcher import default_record_path
+    from orchestrator.rollout import report_json
+    from orchestrator.stack import NEEDED, Stack, StackError, running, start_recorder
+    from services.bus import Bus, BusError, bus_endpoints, default_cell
+
+    if args.seed < 0:
+        print("sgtm run: --seed must be >= 0", file=sys.stderr)
+        return 2
+    endpoint = ",".join(bus_endpoints(args.bus))
+    cell = default_cell(args.cell)
+    record = os.path.abspath(args.record or default_record_path())
+    Path(record).parent.mkdir(parents=True, exist_ok=True)
+    router, alive = running(endpoint, cell)
+    stack = recorder = None
+    try:
+        if router and set(NEEDED) <= alive:
+            print(f"sgtm run: using the services running in cell {cell!r}; recording to {record}", file=sys.stderr)
+            recorder = start_recorder(endpoint, cell, record)
+            _wait_recording(recorder)
+        elif alive:
+            print(f"sgtm run: cell {cell!r} runs only {', '.join(sorted(alive))}; missing "
+                  f"{', '.join(sorted(set(NEEDED) - alive))} (stop it, or start the rest with `sgtm up`)", file=sys.stderr)
+            return 2
+        else:
+            log = Path(record).with_suffix(".log")
+            print(f"sgtm run: starting the services of compose.yaml (log {log}); recording to {record}", file=sys.stderr)
+            stack = Stack(endpoint, cell, record, log, args.compose, with_router=not router, ready_timeout=args.wait).start()
+        req = m.RunRollout(id="", tier=args.tier, seed=args.seed, policy=args.policy, time_limit_s=args.time_limit,
+                           perception_charge_s=args.perception_charge, max_steps=args.max_steps)
+        with Bus(endpoint, cell=cell, name="run") as bus:
+            bus.wait_for(list(NEEDED), timeout=args.wait)
+            progress = Progress(args.time_limit)
+            bus.subscribe_typed("orchestrator", "status", progress)
+            try:
+                report = rollout(bus, req)
+            finally:
+                progress.close()
+    except (BusError, StackError) as e:
+        print(f"sgtm run: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("sgtm run: interrupted; stopping the services", file=sys.stderr)
+        return 130
+    finally:
+        if recorder is not None:
+            recorder.terminate()
+            recorder.wait(60)
+        if stack is not None:
+            stack.stop()
+    if args.rerun:
+        from replay.rerun_view import export
+
+        export(record, args.rerun)
+        print(f"sgtm run: rerun view written to {args.rerun} (open it with `rerun {args.rerun}`)", file=sys.stderr)
+    if args.json:
+        print(json.dumps(report_json(report) | {"record": record}))
+    else:
+        print_report(report)
+        print(f"recorded to {record}")
+    return 0 if report.state != "error" else 1
+
+
+def _wait_recording(proc, timeout: float = 30.0) -> None:
+    """Block until the recorder says it records (its subscriptions are up)."""
+    deadline = time.monotonic() + timeout
+    for raw in iter(proc.stderr.readline, b""):
+        if b"recording" in raw or time.monotonic() > deadline:
+            return
+    raise RuntimeError(f"the recorder exited with code {proc.wait()} before it recorded")

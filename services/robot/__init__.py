@@ -1,0 +1,47 @@
+"""The robot's kinematic limits as the software sees them: where each YuMi-like arm's gripper
+can go and how fast. A library shared by the simulated world, the motion service and the
+policy (which must not read the world, but may know the robot it commands).
+
+YuMi's shoulders overhang the table: each arm's base point (its shoulder projected on the
+table top) lies 0.25 m either side of the centre line, 0.175 m in from the near edge
+(y = -0.20). With a 0.56 m reach sphere around each base, 94% of the 1.2 m x 0.75 m surface
+lies within reach of at least one arm; what is out of reach are the two far corners and the
+outer ends of the cardboard strips.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+ARM_NAMES = ("left", "right")
+ARM_BASES = np.array([[-0.25, -0.20, 0.0], [0.25, -0.20, 0.0]])  # on the table top (z = 0)
+ARM_REACH = 0.56
+ARM_Z_MAX = 0.45            # highest gripper position above the table top
+ARM_Z_MIN = 0.0             # lowest (the fingertips touch the foam)
+WORKSPACE_CENTRE = np.array([0.0, 0.05, 0.0])  # in front of the robot, both arms reach it
+MAX_SEPARATION = 1.05       # the grippers cannot be farther apart than this (two 0.56 m arms)
+
+MAX_SPEED = 1.0          # m/s, the fastest a primitive may ask a gripper to move
+DEFAULT_SPEED = 0.4      # m/s, the paper's code moved at about this speed
+MAX_WRIST_RATE = 6.0     # rad/s
+
+
+def arm_index(arm) -> int:
+    if arm in (0, "left", "l"):
+        return 0
+    if arm in (1, "right", "r"):
+        return 1
+    raise ValueError(f"unknown arm {arm!r}; use 0/'left' or 1/'right'")
+
+
+def reachable(arm, xyz) -> bool | np.ndarray:
+    """Whether the gripper of `arm` can reach `xyz` (shape (3,) or (K, 3)): within ARM_REACH
+    of the arm's base point and between the table top and ARM_Z_MAX."""
+    a = arm_index(arm)
+    p = np.asarray(xyz, float)
+    d = np.linalg.norm(p - ARM_BASES[a], axis=-1)
+    ok = (d <= ARM_REACH) & (p[..., 2] >= ARM_Z_MIN - 1e-3) & (p[..., 2] <= ARM_Z_MAX + 1e-9)
+    return bool(ok) if ok.ndim == 0 else ok
+
+
+def reachable_any(xyz) -> bool | np.ndarray:
+    return reachable(0, xyz) | reachable(1, xyz)

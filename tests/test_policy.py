@@ -1,0 +1,223 @@
+"""Every branch of the SGTM 2.0 policy and of its ablation, driven by scripted perception
+replies on a synthetic overhead frame (a white cable drawn on a dark table, seen straight down
+from 1.2 m), so each test knows which branch must be taken and checks the command sent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from orchestrator.policy import POLICIES, Policy
+from schemas import Array
+from schemas import messages as m
+from services.robot import reachable
+
+W, H, F, Z = 640, 480, 500.0, 1.2
+
+
+def world_to_px(x: float, y: float) -> tuple[float, float]:
+    return (x * F / Z + W / 2, -y * F / Z + H / 2)
+
+
+def synthetic_frame(polyline_xy: list[tuple[float, float]]) -> m.CameraFrame:
+    """A 640x480 frame of a cable along `polyline_xy` (world metres) on the table (z = 0)."""
+    import cv2
+
+    rgb = np.full((H, W, 3), 40, np.uint8)
+    if polyline_xy:
+        pts = np.array([world_to_px(x, y) for x, y in polyline_xy], np.int32)
+        cv2.polylines(rgb, [pts], False, (235, 235, 235), 3)
+    pose = np.array([[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, Z], [0, 0, 0, 1]], float)
+    return m.CameraFrame(seq=1, rgb=Array.of(rgb), depth=Array.of(np.full((H, W), Z, np.float32)),
+                         intrinsics=m.Intrinsics(width=W, height=H, fx=F, fy=F, cx=W / 2, cy=H / 2),
+                         camera_pose=pose.tolist())
+
+
+def box_at(x: float, y: float, cls: str, half_px: float = 8, score: float = 0.999) -> m.Box:
+    u, v = world_to_px(x, y)
+    return m.Box(cls=cls, box=(u - half_px, v - half_px, u + half_px, v + half_px), score=score)
+
+
+CABLE = [(-0.3, 0.0), (0.0, 0.05), (0.3, 0.0)]  # fully within reach
+OFF_LEFT = [(-0.75, 0.1), (-0.4, 0.05), (0.0, 0.0)]  # leaves the image and the reach on the left
+LEFT_END, RIGHT_END, KNOT = box_at(-0.3, 0.0, "endpoint"), box_at(0.3, 0.0, "endpoint"), box_at(0.0, 0.05, "knot", 20)
+
+
+def trace(status="TRACE_CERTAIN", target=0, length=0.35, end=(0.0, 0.05)) -> m.TraceResult:
+    path = [world_to_px(-0.3, 0.0), world_to_px(*end)]
+    return m.TraceResult(id="", status=status, paths=[path], best=0, end_box=(0, 0, 1, 1), target=target, length_m=length)
+
+
+class ScriptedCell:
+    """Perception replies from scripts; every command and decision kept."""
+
+    def __init__(self, frame, detections, traces=(), cagepinch=None, motion=None):
+        self.f = frame
+        self.detections = list(detections)  # one list of boxes per detect call
+        self.traces = list(traces)
+        self.cp = cagepinch
+        self.motion = motion or (lambda cmd: m.PrimitiveResult(id="", primitive=cmd.__struct_config__.tag, status="ok"))
+        self.commands, self.decisions, self.detect_thresholds, self.cp_members, self.trace_modes = [], [], [], [], []
+
+    def frame(self):
+        return self.f
+
+    def detect(self, frame, threshold=None):
+        self.detect_thresholds.append(threshold)
+        return m.DetectResult(id="", frame_seq=1, boxes=self.detections.pop(0) if self.detections else [], threshold=0.99)
+
+    def trace(self, frame, start, mode, targets):
+        self.trace_modes.append(mode)
+        if mode == "endpoint":  # a grasp point 5 cm down the cable from the endpoint
+            u, v = start
+            return m.TraceResult(id="", status="TRACE_CERTAIN", paths=[[(u, v), (u + 20 * np.sign(W / 2 - u), v)]],
+                                 best=0, end_box=(0, 0, 1, 1))
+        return self.traces.pop(0)
+
+    def cagepinch(self, frame, box, tail, members):
+        self.cp_members.append(members)
+        return self.cp
+
+    def move(self, cmd):
+        self.commands.append(cmd)
+        return self.motion(cmd)
+
+    def decide(self, d):
+        self.decisions.append(d)
+
+
+def cp_result(status="NETWORK_CERTAIN", cage=(-0.05, 0.05), pinch=(0.05, 0.05)) -> m.CagePinchResult:
+    return m.CagePinchResult(id="", status=status, cage=world_to_px(*cage), pinch=world_to_px(*pinch),
+                             cage_score=0.9, pinch_score=0.9 if status == "NETWORK_CERTAIN" else 0.2, kappa=0.35)
+
+
+def step(cell, policy="sgtm2", k=0):
+    return Policy(cell, POLICIES[policy], seed=1_000_000).step(k)
+
+
+def test_no_endpoint_exposes_cable_that_leaves_the_workspace():
+    cell = ScriptedCell(synthetic_frame(OFF_LEFT), [[]])
+    out = step(cell)
+    assert out.decision.branch == "no-endpoint:exposure"
+    (cmd,) = cell.commands
+    assert isinstance(cmd, m.Exposure)
+    g, t = np.array(cmd.grasp), np.array(cmd.target)
+    assert reachable(cmd.arm, g) and reachable(cmd.arm, t)
+    assert g[0] < -0.3  # on the segment heading off the left edge
+    assert np.linalg.norm(t[:2] - [0, 0.05]) < np.linalg.norm(g[:2] - [0, 0.05])  # pulled toward the centre
+
+
+def test_exposure_is_deterministic_per_seed_and_step():
+    a, b = ScriptedCell(synthetic_frame(OFF_LEFT), [[]]), ScriptedCell(synthetic_frame(OFF_LEFT), [[]])
+    step(a, k=3), step(b, k=3)
+    assert a.commands == b.commands
+
+
+def test_one_endpoint_and_no_knot_exposes():
+    cell = ScriptedCell(synthetic_frame(OFF_LEFT), [[RIGHT_END]])
+    assert step(cell).decision.branch == "one-endpoint-no-knot:exposure"
+    assert isinstance(cell.commands[0], m.Exposure)
+
+
+def test_two_endpoints_no_knot_verifies_with_views_and_says_done():
+    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END]])
+    out = step(cell)
+    assert out.done and out.decision.branch == "no-knot:done"
+    stages = [c for c in cell.commands if isinstance(c, m.IncrementalReidemeisterStage)]
+    assert [c.stage for c in stages] == [0, 1, 2, 3]
+    assert stages[0].left_grasp[0] < 0 < stages[0].right_grasp[0]
+    # a view after every stage (three on the way, one after the lay-out), at the doubt threshold
+    assert cell.detect_thresholds == [None, 0.3, 0.3, 0.3, 0.3]
+    assert cell.trace_modes == ["endpoint", "endpoint"]
+
+
+def test_a_knot_at_one_waypoint_blocks_done_and_is_acted_on_next():
+    doubtful = box_at(0.0, 0.05, "knot", 20, score=0.45)
+    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END], [], [doubtful], [], []])
+    pol = Policy(cell, POLICIES["sgtm2"], seed=1_000_000)
+    out = pol.step(0)
+    assert not out.done and out.decision.branch == "no-knot:incremental-reidemeister:knot-seen"
+    assert "view(s) [1]" in out.decision.uncertainty.observation
+    # next step: no knot at the operating threshold, but the doubtful one is looked for again
+    cell.detections = [[LEFT_END, RIGHT_END], [doubtful]]
+    cell.traces = [trace(), trace()]
+    cell.cp = cp_result()
+    out = pol.step(1)
+    assert out.decision.branch == "certain:cage-pinch"
+    assert cell.detect_thresholds[-2:] == [None, 0.3]
+
+
+def test_ablation_looks_only_after_the_move():
+    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END]])
+    out = step(cell, "sgtm2-u")
+    assert out.done
+    assert cell.detect_thresholds == [None, None]  # the first view and the one after the lay-out
+    assert len(cell.commands) == 4
+
+
+def test_certain_trace_and_network_dilate_at_least_the_traced_length():
+    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END, KNOT]],
+                        traces=[trace(length=0.35), trace(length=0.5)], cagepinch=cp_result())
+    out = step(cell)
+    assert out.decision.branch == "certain:cage-pinch"
+    assert out.decision.uncertainty.trace == "TRACE_CERTAIN" and out.decision.uncertainty.network == "NETWORK_CERTAIN"
+    (cmd,) = cell.commands
+    assert isinstance(cmd, m.CagePinchDilation)
+    assert cmd.separation_m == pytest.approx(0.35 + 0.10)  # the shorter trace, plus the margin
+    assert cmd.cage[0] == pytest.approx(-0.05, abs=0.01) and cmd.pinch[0] == pytest.approx(0.05, abs=0.01)
+    assert cell.cp_members == [0]  # the whole ensemble
+
+
+def test_refused_separation_is_retried_shorter():
+    def motion(cmd):
+        ok = cmd.separation_m <= 0.36
+        return m.PrimitiveResult(id="", primitive="CagePinchDilation/1", status="ok" if ok else "error",
+                                 reason="" if ok else "refused: the grippers cannot stand 0.50 m apart")
+    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END, KNOT]], traces=[trace(length=0.4), trace(status="TRACE_UNCERTAIN")],
+                        cagepinch=cp_result(), motion=motion)
+    step(cell)
+    assert [round(c.separation_m, 2) for c in cell.commands] == [0.5, 0.45, 0.4, 0.35]
+
+
+def test_uncertain_network_partial_dilation_and_ablation_full():
+    for policy, kind, members in (("sgtm2", m.PartialCagePinchDilation, 0), ("sgtm2-u", m.CagePinchDilation, 1)):
+        cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END, KNOT]], traces=[trace(), trace()],
+                            cagepinch=cp_result("NETWORK_UNCERTAIN"))
+        out = step(cell, policy)
+        assert isinstance(cell.commands[0], kind), policy
+        assert cell.cp_members == [members]
+        assert out.decision.uncertainty.network == "NETWORK_UNCERTAIN"
+
+
+def test_uncertain_traces_reidemeister_with_two_endpoints_exposure_with_one():
+    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END, KNOT]],
+                        traces=[trace("TRACE_UNCERTAIN"), trace("TRACE_UNCERTAIN")])
+    assert step(cell).decision.branch == "trace-uncertain:reidemeister"
+    assert isinstance(cell.commands[0], m.ReidemeisterMove)
+    cell = ScriptedCell(synthetic_frame(OFF_LEFT), [[box_at(0.0, 0.0, "endpoint"), KNOT]], traces=[trace("TRACE_UNCERTAIN")])
+    assert step(cell).decision.branch == "trace-uncertain:exposure"
+    assert isinstance(cell.commands[0], m.Exposure)
+
+
+def test_ablation_acts_on_an_uncertain_trace():
+    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END, KNOT]],
+                        traces=[trace("TRACE_UNCERTAIN"), trace("TRACE_UNCERTAIN")], cagepinch=cp_result())
+    out = step(cell, "sgtm2-u")
+    assert out.decision.branch == "certain:cage-pinch" and out.decision.uncertainty.trace == "TRACE_UNCERTAIN"
+
+
+def test_knot_out_of_reach_is_exposed_toward_the_middle():
+    far = [(-0.3, 0.0), (0.2, 0.25), (0.55, 0.33)]
+    cell = ScriptedCell(synthetic_frame(far), [[LEFT_END, box_at(0.55, 0.33, "knot", 16)]], traces=[trace(end=(0.55, 0.33))],
+                        cagepinch=cp_result(cage=(0.52, 0.33), pinch=(0.58, 0.33)))
+    out = step(cell)
+    assert out.decision.branch == "knot-out-of-reach:exposure"
+    (cmd,) = cell.commands
+    assert isinstance(cmd, m.Exposure) and reachable(cmd.arm, cmd.grasp)
+    assert np.linalg.norm(np.array(cmd.target[:2]) - [0, -0.05]) < np.linalg.norm(np.array(cmd.grasp[:2]) - [0, -0.05])
+
+
+def test_nothing_to_act_on_is_a_decision_without_a_command():
+    cell = ScriptedCell(synthetic_frame([]), [[]])
+    out = step(cell)
+    assert out.decision.branch == "no-endpoint:none" and out.decision.primitive == "" and not cell.commands

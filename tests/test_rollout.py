@@ -1,0 +1,157 @@
+"""Rollouts end to end over the real services: each a process on a real Zenoh router, the sim
+motion and sensing on real MuJoCo physics, the perception services with the shipped weights.
+Rollouts are cut to a few steps; the metrics must come from the world's ground truth, as
+recorded, and a service that dies must end the rollout with a system error, not a hang."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from tests.conftest import PY, REPO, free_port, spawn, stop, wait_router, wait_services
+from replay.reader import Recording
+from schemas import codec, keys
+from schemas import messages as m
+from schemas.messages import AnyMessage
+
+SERVICES = ["motion", "sensing", "detection", "tracing", "cagepinch", "orchestrator"]
+TIER, SEED, STEPS = 1, 1_000_001, 2  # the first steps of this seed call every service
+RERUN = Path(PY).parent / "rerun"  # the viewer's command line, installed with rerun-sdk
+
+
+@pytest.fixture(scope="module")
+def cell(tmp_path_factory):
+    from services.bus import Bus
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    env = {"SGTM_CELL": "default", "SGTM_TORCH_THREADS": "1", "MUJOCO_GL": "egl"}
+    procs = [spawn([PY, "-m", "orchestrator.cli", "bus", "--bus", endpoint], endpoint, env)]
+    wait_router(endpoint)
+    args = {"orchestrator": [PY, "-m", "orchestrator", "--retries", "1", "--revive-s", "2"]}
+    procs += {name: spawn(args.get(name, [PY, "-m", f"services.{name}"]), endpoint, env) for name in SERVICES}.values()
+    bus = Bus(endpoint, cell="default", name="test")
+    try:
+        wait_services(bus, SERVICES, procs)
+        yield endpoint, bus, procs, tmp_path_factory.mktemp("rollouts")
+    finally:
+        bus.close()
+        for p in reversed(procs):
+            stop(p)
+
+
+def sgtm_run(endpoint: str, record, *extra) -> dict:
+    out = subprocess.run([PY, "-m", "orchestrator.cli", "run", "--tier", str(TIER), "--seed", str(SEED), "--max-steps",
+                          str(STEPS), "--bus", endpoint, "--record", str(record), "--json", *extra],
+                         cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def messages(path, topic_of=None) -> list[tuple[str, object]]:
+    out = []
+    for r in Recording(str(path)):
+        p = keys.parse(r.key)
+        if p and (topic_of is None or (p[1], p[2]) in topic_of):
+            out.append((f"{p[1]}/{p[2]}", codec.decode(r.data, AnyMessage)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def first(cell):
+    endpoint, _, _, tmp = cell
+    rec = tmp / "a.mcap"
+    return sgtm_run(endpoint, rec, "--rerun", str(tmp / "a.rrd")), rec
+
+
+def test_rollout_calls_every_service_records_every_decision_and_measures_from_truth(first):
+    res, rec = first
+    for k in ("untangled", "done", "knots_over_time", "robot_time_s", "wall_time_s", "actions", "failure_mode"):
+        assert k in res
+    assert res["state"] in ("cut", "done") and res["tier"] == TIER and res["seed"] == SEED
+    assert set(res["calls"]) == {"motion", "sensing", "detection", "tracing", "cagepinch"}
+    assert all(n >= 1 for n in res["calls"].values())
+    msgs = messages(rec)
+    decisions = [x for k, x in msgs if k == "orchestrator/decision"]
+    assert len(decisions) >= len(res["steps"]) and {d.step for d in decisions} == {s["step"] for s in res["steps"]}
+    assert [s["branch"] for s in res["steps"]] == [[d for d in decisions if d.step == s["step"]][-1].branch for s in res["steps"]]
+    # the knots over time are the ground truth published after each motion, in order
+    results = [x for k, x in msgs if k == "motion/rep" and isinstance(x, m.PrimitiveResult)]
+    truth = {x.seq: x for k, x in msgs if k == "motion/truth"}
+    assert [k for _, k in res["knots_over_time"]] == [truth[r.state_seq].knots for r in results]
+    times = [t for t, _ in res["knots_over_time"]]
+    assert times[0] == 0.0 and times == sorted(times)
+    # robot time: the motions plus one charge per perception call
+    charges = sum(n for s, n in res["calls"].items() if s != "motion")
+    motion_s = sum(r.robot_time_s for r in results[1:])  # the reset does not count
+    assert res["robot_time_s"] == pytest.approx(motion_s + charges, abs=0.01)
+    assert res["actions"] == sum(1 for s in res["steps"] if s["primitives"])
+
+
+def test_same_tier_and_seed_give_the_same_rollout(cell, first):
+    endpoint, _, _, tmp = cell
+    res_a, rec_a = first
+    rec_b = tmp / "b.mcap"
+    res_b = sgtm_run(endpoint, rec_b)
+    assert res_b["knots_over_time"] == res_a["knots_over_time"]
+    assert res_b["steps"] == [s | {"wall_time_s": t["wall_time_s"]} for s, t in zip(res_a["steps"], res_b["steps"])]
+
+    def comparable(path):
+        """Decisions and replies without what counts across rollouts of one process (request
+        ids, the world-state and frame counters) or is a clock (stamps)."""
+        keep = {("orchestrator", "decision")} | {(s, "rep") for s in ("detection", "tracing", "cagepinch", "motion")}
+        counters = ("id", "state_seq", "frame_seq")
+        return [(k, msgspec.structs.replace(x, stamp_ns=0, **{c: type(getattr(x, c))() for c in counters if hasattr(x, c)}))
+                for k, x in messages(path, keep)]
+
+    a, b = comparable(rec_a), comparable(rec_b)
+    assert len(a) == len(b) > 10
+    assert [k for k, _ in a] == [k for k, _ in b]
+    for (k, x), (_, y) in zip(a, b):
+        assert x == y, k
+
+
+def test_replay_regress_of_a_fresh_recording_shows_no_difference(cell, first):
+    endpoint, *_ = cell
+    _, rec = first
+    out = subprocess.run([PY, "-m", "orchestrator.cli", "replay", "regress", str(rec), "--bus", endpoint, "--json"],
+                         cwd=REPO, capture_output=True, text=True, timeout=300)
+    d = json.loads(out.stdout)
+    assert out.returncode == 0, out.stdout + out.stderr[-2000:]
+    assert d["differences"] == 0 and d["missing_replies"] == 0 and d["requests"] >= 5
+    assert set(d["per_service"]) == {"detection", "tracing", "cagepinch"}
+
+
+def test_rerun_export_verifies(cell, first):
+    _, _, _, tmp = cell
+    rrd = tmp / "a.rrd"
+    assert rrd.stat().st_size > 100_000
+    out = subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stdout + out.stderr
+
+
+def test_a_dead_service_ends_the_rollout_with_a_system_error(cell):
+    endpoint, bus, procs, _ = cell
+    detection = procs[1 + SERVICES.index("detection")]
+    got: list = []
+    bus.subscribe_typed("detection", "rep", got.append)
+    t0 = time.monotonic()
+    done: list = []
+    threading.Thread(target=lambda: done.append(bus.call("orchestrator", m.RunRollout(id="", tier=1, seed=SEED, max_steps=5),
+                                                          timeout=300, watch_s=2.0)), daemon=True).start()
+    while not got and time.monotonic() - t0 < 120:
+        time.sleep(0.05)
+    assert got, "no detection reply seen"
+    detection.send_signal(signal.SIGKILL)
+    while not done and time.monotonic() - t0 < 240:
+        time.sleep(0.1)
+    assert done, "the rollout hung after detection died"
+    r = done[0]
+    assert r.state == "error" and r.failure_mode == "D"
+    assert "detection" in r.detail
