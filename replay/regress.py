@@ -3,8 +3,8 @@ perception services and report every reply that differs from the recorded one.
 
 The services (detection, tracing, cagepinch) run as their own processes on a bus of their own,
 unless `--bus` names one where they already run. Replies are compared field by field, apart
-from the send stamp; on an unchanged tree there are no differences (the services are
-deterministic).
+from the send stamp, float arrays (heatmaps) within 1e-5; on an unchanged tree there are no
+differences (the services are deterministic).
 """
 
 from __future__ import annotations
@@ -17,9 +17,10 @@ import sys
 from dataclasses import dataclass, field
 
 import msgspec
+import numpy as np
 
 from replay.reader import Recording, warn_if_cut
-from schemas import codec, keys, to_plain
+from schemas import Array, codec, keys, to_plain
 from schemas.messages import AnyMessage
 
 PERCEPTION = ("detection", "tracing", "cagepinch")
@@ -63,16 +64,24 @@ def cases(path: str, services=PERCEPTION) -> list[Case]:
     return out
 
 
-def _plain(msg) -> dict:
-    return to_plain(msgspec.structs.replace(msg, stamp_ns=0), arrays="full")
+ARRAY_ATOL = 1e-5  # float arrays (heatmaps) may differ in the last bits between CPUs' SIMD paths
+
+
+def _same(x, y) -> bool:
+    if isinstance(x, Array) and isinstance(y, Array):
+        a, b = x.numpy(), y.numpy()
+        if a.shape != b.shape or a.dtype != b.dtype:
+            return False
+        return bool(np.allclose(a, b, rtol=0, atol=ARRAY_ATOL)) if a.dtype.kind == "f" else bool(np.array_equal(a, b))
+    return to_plain(x, arrays="full") == to_plain(y, arrays="full")
 
 
 def diff(a, b) -> list[str]:
-    """The top-level fields in which two replies differ (stamps aside)."""
+    """The top-level fields in which two replies differ (stamps aside; float arrays within
+    ARRAY_ATOL, everything else exactly)."""
     if type(a) is not type(b):
         return [f"type {type(a).__name__} -> {type(b).__name__}"]
-    pa, pb = _plain(a), _plain(b)
-    return [f for f in pa if pa[f] != pb.get(f)]
+    return [f for f in a.__struct_fields__ if f != "stamp_ns" and not _same(getattr(a, f), getattr(b, f))]
 
 
 def start_services(endpoint: str, cell: str) -> list[subprocess.Popen]:

@@ -31,13 +31,14 @@ def test_required_variable():
 
 
 def test_project_compose_file():
-    entries = load(REPO_ROOT / "compose.yaml", {"SGTM_RECORD": "/tmp/x.mcap", "SGTM_BUS": "tcp/127.0.0.1:9"})
+    entries = load(REPO_ROOT / "compose.yaml", {"SGTM_RECORD": "/tmp/x.mcap", "SGTM_BUS": "tcp/127.0.0.1:9", "SGTM_CELL": "c2"})
     assert entries[0].name == "bus" and entries[0].is_router  # the router comes first
     rec = next(e for e in entries if e.name == "recorder")
-    assert rec.command == ["sgtm", "record", "--out", "/tmp/x.mcap"]
+    assert rec.command == ["sgtm", "record", "--out", "/tmp/x.mcap", "--keys", "sgtm/c2/**"]  # its cell only
     assert rec.environment["SGTM_BUS"] == "tcp/127.0.0.1:9"
     assert rec.depends_on == ["bus"] and rec.restart == "on-failure"
-    assert [e.name for e in start_order(entries)][0] == "bus"
+    order = [e.name for e in start_order(entries)]
+    assert order[0] == "bus" and order[-1] == "orchestrator"  # the policy once all it calls are up
 
 
 def test_order_policies_and_errors(tmp_path):

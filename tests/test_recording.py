@@ -99,11 +99,11 @@ def recorded(tmp_path_factory):
 
 def test_up_starts_router_and_recorder_and_stops_cleanly(recorded):
     assert recorded["rc"] == 0, recorded["output"]
-    assert set(recorded["pids"]) == {"bus", "recorder", "motion", "sensing", "tracing", "detection", "cagepinch"}
+    assert set(recorded["pids"]) == {"bus", "recorder", "motion", "sensing", "tracing", "detection", "cagepinch", "orchestrator"}
     for name, what in [("bus", "alive"), ("recorder", "alive"), ("recorder", r"stopped \(exit code 0\)")]:
         assert re.search(rf"^{name}\s+\| {what}$", recorded["output"], re.M), (name, what)
     # launcher output is prefixed with each entry's name
-    assert re.search(r"^recorder\s+\| INFO recorder: recording sgtm/\*\* to ", recorded["output"], re.M)
+    assert re.search(r"^recorder\s+\| INFO recorder: recording sgtm/rec/\*\* to ", recorded["output"], re.M)  # its cell
 
 
 def test_sigterm_leaves_no_child_behind(recorded):
