@@ -291,12 +291,13 @@ def print_table(d: dict) -> None:
 
 
 def start_services(endpoint: str, cell: str, extra: dict[str, list[str]]) -> list[subprocess.Popen]:
+    """A router and the three perception services (with `extra` arguments each) on a bus of their own."""
     env = os.environ | {"SGTM_BUS": endpoint, "SGTM_CELL": cell, "PYTHONUNBUFFERED": "1", "SGTM_TORCH_THREADS": "1"}
     procs = [subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "bus", "--bus", endpoint], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
     for name in ("detection", "tracing", "cagepinch"):
         procs.append(subprocess.Popen([sys.executable, "-m", f"services.{name}", *extra.get(name, [])], env=env,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE))
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
     return procs
 
 

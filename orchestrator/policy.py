@@ -129,10 +129,15 @@ class Policy:
         if cmd is None:
             return StepOutcome(self._decide(branch.split(":")[0] + ":none", "", detail + "; nothing to act on", **unc))
         d = self._decide(branch, _tag(cmd), detail, **unc)
-        r = self.cell.move(cmd)
-        out = StepOutcome(d, primitives=[_tag(cmd)])
-        if r.status != "ok":
-            out.decision = replace(d, detail=f"{d.detail}; motion: {r.reason}")
+        return self._outcome(d, [self.cell.move(cmd)])
+
+    @staticmethod
+    def _outcome(d: m.PolicyDecision, results: list[m.PrimitiveResult]) -> StepOutcome:
+        """The step's outcome: the primitives that ran (a refused command did not), and why
+        the last one was refused, if it was."""
+        out = StepOutcome(d, primitives=[r.primitive for r in results if r.status == "ok"])
+        if results and results[-1].status != "ok":
+            out.decision = replace(d, detail=f"{d.detail}; motion: {results[-1].reason}")
         return out
 
     def _untangle(self, frame, ends, knots, seen) -> StepOutcome:
@@ -160,26 +165,26 @@ class Policy:
         if not _pairing_reaches(cage, pinch):
             return self._act("knot-out-of-reach:exposure", self._knot_exposure(frame, knot), detail, **unc)
         if cp.status == "NETWORK_CERTAIN" or not self.cfg.partial_dilation:
-            return self._dilate(cage, pinch, t.length_m, detail, unc)
+            # the ablation dilates on uncertain traces and networks too
+            branch = "certain:cage-pinch" if t.status == "TRACE_CERTAIN" and cp.status == "NETWORK_CERTAIN" \
+                else "uncertain-ignored:cage-pinch"
+            return self._dilate(branch, cage, pinch, t.length_m, detail, unc)
         cmd = m.PartialCagePinchDilation(id="", cage=tuple(cage), pinch=tuple(pinch))
         return self._act("network-uncertain:partial-cage-pinch", cmd, detail, **unc)
 
-    def _dilate(self, cage, pinch, traced_m: float, detail: str, unc: dict) -> StepOutcome:
+    def _dilate(self, branch: str, cage, pinch, traced_m: float, detail: str, unc: dict) -> StepOutcome:
         """Pull the arms at least the traced length apart (so the free end passes through the
         knot), as far as reach allows: shorter separations are tried when the arms cannot
         stand so far apart along this axis."""
         start = float(np.linalg.norm(cage[:2] - pinch[:2]))
         sep = min(MAX_SEPARATION, max(traced_m + self.cfg.separation_margin_m, start + 0.05))
-        d = self._decide("certain:cage-pinch", "CagePinchDilation/1", f"{detail}; separation {sep:.2f} m", **unc)
+        d = self._decide(branch, "CagePinchDilation/1", f"{detail}; separation {sep:.2f} m", **unc)
         while True:
             r = self.cell.move(m.CagePinchDilation(id="", cage=tuple(cage), pinch=tuple(pinch), separation_m=round(sep, 3)))
             if r.status == "ok" or "stand" not in r.reason or sep - 0.05 < self.cfg.min_separation_m:
                 break
             sep -= 0.05
-        out = StepOutcome(d, primitives=["CagePinchDilation/1"])
-        if r.status != "ok":
-            out.decision = replace(d, detail=f"{d.detail}; motion: {r.reason}")
-        return out
+        return self._outcome(d, [r])
 
     def _endpoint_grasps(self, frame, ends) -> tuple[np.ndarray, np.ndarray] | None:
         """Grasp points slightly down the cable from each endpoint (endpoint-mode traces),
@@ -216,10 +221,10 @@ class Policy:
             r = self.cell.move(m.IncrementalReidemeisterStage(
                 id="", left_grasp=tuple(g[0]), right_grasp=tuple(g[1]), stage=s, n_stages=n,
                 lift_m=self.cfg.reidemeister_lift_m, spread_m=self.cfg.reidemeister_spread_m))
-            out.primitives.append("IncrementalReidemeisterStage/1")
             if r.status != "ok":
                 out.decision = replace(d, detail=f"{seen}; stage {s}: {r.reason}")
                 return out
+            out.primitives.append(r.primitive)
             if s == n - 1 or self.cfg.intermediate_views:
                 det = self.cell.detect(self.cell.frame(), self.cfg.verify_threshold)
                 views.append(sum(b.cls == "knot" for b in det.boxes))

@@ -10,7 +10,6 @@ differences (the services are deterministic).
 from __future__ import annotations
 
 import json
-import os
 import socket
 import subprocess
 import sys
@@ -84,16 +83,6 @@ def diff(a, b) -> list[str]:
     return [f for f in a.__struct_fields__ if f != "stamp_ns" and not _same(getattr(a, f), getattr(b, f))]
 
 
-def start_services(endpoint: str, cell: str) -> list[subprocess.Popen]:
-    env = os.environ | {"SGTM_BUS": endpoint, "SGTM_CELL": cell, "PYTHONUNBUFFERED": "1", "SGTM_TORCH_THREADS": "1"}
-    procs = [subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "bus", "--bus", endpoint], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    for name in PERCEPTION:
-        procs.append(subprocess.Popen([sys.executable, "-m", f"services.{name}"], env=env,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-    return procs
-
-
 def regress(path: str, bus_endpoint: str | None = None, cell: str | None = None, progress: bool = True) -> Regression:
     """Re-run `path`'s perception requests: on services of `cell` at `bus_endpoint`, else on
     services started for it on a private bus."""
@@ -108,8 +97,10 @@ def regress(path: str, bus_endpoint: str | None = None, cell: str | None = None,
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             bus_endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
+        from orchestrator.eval_perception import start_services
+
         cell = "regress"
-        procs = start_services(bus_endpoint, cell)
+        procs = start_services(bus_endpoint, cell, {})
     try:
         with Bus(bus_endpoint, cell=cell, name="regress", connect_timeout=30) as bus:  # cell None: $SGTM_CELL
             bus.wait_for(sorted({c.service for c in todo}), timeout=120)

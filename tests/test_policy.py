@@ -175,8 +175,17 @@ def test_refused_separation_is_retried_shorter():
                                  reason="" if ok else "refused: the grippers cannot stand 0.50 m apart")
     cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END, KNOT]], traces=[trace(length=0.4), trace(status="TRACE_UNCERTAIN")],
                         cagepinch=cp_result(), motion=motion)
-    step(cell)
+    out = step(cell)
     assert [round(c.separation_m, 2) for c in cell.commands] == [0.5, 0.45, 0.4, 0.35]
+    assert out.primitives == ["CagePinchDilation/1"]  # one dilation ran; the refusals did not count
+
+
+def test_a_refused_command_is_no_action():
+    def refuse(cmd):
+        return m.PrimitiveResult(id="", primitive=cmd.__struct_config__.tag, status="error", reason="refused: out of reach")
+    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END]], motion=refuse)
+    out = step(cell)
+    assert out.primitives == [] and not out.done and "out of reach" in out.decision.detail
 
 
 def test_uncertain_network_partial_dilation_and_ablation_full():
@@ -203,7 +212,8 @@ def test_ablation_acts_on_an_uncertain_trace():
     cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END, KNOT]],
                         traces=[trace("TRACE_UNCERTAIN"), trace("TRACE_UNCERTAIN")], cagepinch=cp_result())
     out = step(cell, "sgtm2-u")
-    assert out.decision.branch == "certain:cage-pinch" and out.decision.uncertainty.trace == "TRACE_UNCERTAIN"
+    assert out.decision.branch == "uncertain-ignored:cage-pinch" and out.decision.uncertainty.trace == "TRACE_UNCERTAIN"
+    assert isinstance(cell.commands[0], m.CagePinchDilation)
 
 
 def test_knot_out_of_reach_is_exposed_toward_the_middle():

@@ -30,6 +30,15 @@ TAIL_VERTICES = 10  # the incoming segment: this many centre-line vertices befor
 GOOD_PX = 8.0  # a point this close to the oracle's (frame pixels at 640 width) counts as right
 
 
+def tail_to_box(tail: np.ndarray, box) -> np.ndarray:
+    """The incoming segment as a trace gives it: up to where it enters the knot's box (the
+    tracer stops there), not on to the knot's first crossing."""
+    x0, y0, x1, y1 = box
+    inside = (tail[:, 0] >= x0) & (tail[:, 0] <= x1) & (tail[:, 1] >= y0) & (tail[:, 1] <= y1)
+    i = int(np.argmax(inside)) if inside.any() else len(tail) - 1
+    return tail[: max(i, 1) + 1]
+
+
 def knot_examples(samples: list[dict]) -> list[dict]:
     """One example per knot that has an oracle: frame, box, incoming tail, target points."""
     out = []
@@ -43,7 +52,8 @@ def knot_examples(samples: list[dict]) -> list[dict]:
                 tail = cl[max(0, a0 - TAIL_VERTICES): a0 + 1]
             else:
                 tail = cl[a1: a1 + TAIL_VERTICES + 1][::-1]
-            out.append({"sample": s, "box": k["box"], "tail": tail, "cage": k["cage_px"], "pinch": k["pinch_px"]})
+            out.append({"sample": s, "box": k["box"], "tail": tail_to_box(tail, k["box"]), "cage": k["cage_px"],
+                        "pinch": k["pinch_px"]})
     return out
 
 
