@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from orchestrator.policy import pairing_reaches
 from schemas import messages as m
 
 EVAL_SEED_START = 1_000_000
@@ -176,7 +177,12 @@ def untie(state: dict, cage, pinch, separation: float) -> bool:
     w = _world()
     w.set_state(state)
     before = count_knots(w.cable_points()).count
-    r = execute(w, m.CagePinchDilation(id="eval", cage=cage, pinch=pinch, separation_m=separation))
+    sep = min(separation, 1.05)
+    while True:  # as the policy does: shorter separations where the arms cannot stand so far apart
+        r = execute(w, m.CagePinchDilation(id="eval", cage=cage, pinch=pinch, separation_m=round(sep, 3)))
+        if r.status == "ok" or "stand" not in r.reason or sep - 0.05 < 0.25:
+            break
+        sep -= 0.05
     return r.status == "ok" and count_knots(w.cable_points()).count < before
 
 
@@ -240,10 +246,11 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
             res.pinch_err.append(math.dist(cp.pinch, kt.pinch_px))
             res.cp_certain.append(cp.status == "NETWORK_CERTAIN")
             ki = sc.analysis.knot_list[want]
-            if ki.oracle is not None and len(untie_jobs) < untie_n:
-                sep = min(1.0, tr.length_m + margin)
+            # only knots the arms can untie where they lie (an exposure first is the policy's business)
+            if ki.oracle is not None and len(untie_jobs) < untie_n and pairing_reaches(np.asarray(ki.oracle.cage), np.asarray(ki.oracle.pinch)):
+                sep = min(1.05, tr.length_m + margin)
                 untie_jobs.append((sc.state, deproject(sc.frame, cp.cage), deproject(sc.frame, cp.pinch),
-                                   tuple(ki.oracle.cage), tuple(ki.oracle.pinch), sep, min(1.0, ki.oracle.tail_length_m + margin)))
+                                   tuple(ki.oracle.cage), tuple(ki.oracle.pinch), sep, min(1.05, ki.oracle.tail_length_m + margin)))
     for state, c, p, oc, op, sep, osep in tqdm(untie_jobs, desc="untie in sim", unit="knot", file=sys.stderr):
         res.untie_pred.append(untie(state, c, p, sep))
         res.untie_oracle.append(untie(state, oc, op, osep))

@@ -83,7 +83,7 @@ def _tag(cmd: m.Message) -> str:
     return cmd.__struct_config__.tag
 
 
-def _pairing_reaches(a: np.ndarray, b: np.ndarray, lift: float = 0.05) -> bool:
+def pairing_reaches(a: np.ndarray, b: np.ndarray, lift: float = 0.05) -> bool:
     """One arm reaches `a` and the other `b`, also lifted by `lift` (a dilation lifts first)."""
     up = np.array([0.0, 0.0, lift])
     return any(bool(reachable(x, a)) and bool(reachable(y, b)) and bool(reachable(x, a + up)) and bool(reachable(y, b + up))
@@ -162,7 +162,7 @@ class Policy:
         unc = {"trace": t.status, "network": cp.status}
         detail = (f"{seen}; trace {t.length_m:.2f} m to knot {t.target}; cage-pinch score "
                   f"{cp.cage_score * cp.pinch_score:.2f} (kappa {cp.kappa:.2f})")
-        if not _pairing_reaches(cage, pinch):
+        if not pairing_reaches(cage, pinch):
             return self._act("knot-out-of-reach:exposure", self._knot_exposure(frame, knot), detail, **unc)
         if cp.status == "NETWORK_CERTAIN" or not self.cfg.partial_dilation:
             # the ablation dilates on uncertain traces and networks too

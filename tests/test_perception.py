@@ -60,7 +60,6 @@ def test_shipped_detector_finds_endpoints_on_held_out_frames(shipped_recalls):
     assert total >= 10 and found / total >= FLOOR_ENDPOINT_RECALL, shipped_recalls
 
 
-@pytest.mark.xfail(strict=True, reason="issue 4 open: shipped knot recall at the calibrated 0.99 is about 0.7 (held-out 0.70), under this 0.9 floor")
 def test_shipped_detector_finds_knots_on_held_out_frames(shipped_recalls):
     found, total = shipped_recalls["knot"]
     assert total >= 10 and found / total >= FLOOR_KNOT_RECALL, shipped_recalls
