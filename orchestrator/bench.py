@@ -39,6 +39,8 @@ def add_parser(sub) -> None:
     p.add_argument("--perception-charge", type=float, default=1.0, help="robot seconds per perception call")
     p.add_argument("--resume", action="store_true", help="keep DIR/results.json's rollouts, run the rest")
     p.add_argument("--compose", default=None, help="compose file of each cell's services")
+    p.add_argument("--calibration", action="store_true",
+                   help="rollouts on training seeds (below 1,000,000) to tune the policy's settings, never to report")
 
 
 def free_endpoint() -> str:
@@ -81,8 +83,13 @@ def run(args) -> int:
         print(f"sgtm bench: bad --tiers/--policies/--rollouts/--jobs ({', '.join(bad) or 'counts must be >= 1'}); "
               f"policies: {', '.join(POLICIES)}", file=sys.stderr)
         return 2
-    if args.seed < EVAL_SEED_START:
-        print(f"sgtm bench: seeds from {EVAL_SEED_START:,} up (below are training seeds)", file=sys.stderr)
+    last = args.seed + args.rollouts - 1
+    if not args.calibration and args.seed < EVAL_SEED_START:
+        print(f"sgtm bench: seeds from {EVAL_SEED_START:,} up (below are training seeds; --calibration to tune on them)",
+              file=sys.stderr)
+        return 2
+    if args.calibration and last >= EVAL_SEED_START:
+        print(f"sgtm bench --calibration: seeds below {EVAL_SEED_START:,} only (those above are for evaluation)", file=sys.stderr)
         return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

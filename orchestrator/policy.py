@@ -43,9 +43,14 @@ class PolicyConfig:
     exposure_pull_m: float = 0.30
     reidemeister_lift_m: float = 0.35
     reidemeister_spread_m: float = 0.9
-    # DONE needs every view free of knots scored above this (not only above the operating
-    # threshold): acting needs precision, termination needs recall. None: the operating one.
-    verify_threshold: float | None = 0.3
+    # Termination needs recall where acting needs precision. SGTM 2.0 combines its views of
+    # the incremental Reidemeister move as independent looks at one topology: with p_i the
+    # highest calibrated knot score of view i (boxes down to `view_floor`), P(knot) =
+    # 1 - prod(1 - p_i), and DONE only while P(knot) < `done_below`. The ablation (None) counts
+    # a knot only at the operating threshold, in its one view.
+    view_floor: float | None = 0.02
+    done_below: float = 0.5
+    doubt_floor: float = 0.1  # after a doubtful verification, knots down to this score are acted on
 
 
 POLICIES: dict[str, PolicyConfig] = {
@@ -53,7 +58,7 @@ POLICIES: dict[str, PolicyConfig] = {
     # the paper's ablation: no Reidemeister move on trace uncertainty, a single cage-pinch
     # network and no partial dilation, no intermediate views in the incremental Reidemeister move
     "sgtm2-u": PolicyConfig(name="sgtm2-u", reidemeister_on_trace_uncertainty=False, cagepinch_members=1,
-                            partial_dilation=False, intermediate_views=False, verify_threshold=None),
+                            partial_dilation=False, intermediate_views=False, view_floor=None),
 }
 
 
@@ -104,10 +109,10 @@ class Policy:
         ends = sorted((b for b in det.boxes if b.cls == "endpoint"), key=lambda b: -b.score)[:2]
         knots = [b for b in det.boxes if b.cls == "knot"]
         seen = f"{len(ends)} endpoint(s), {len(knots)} knot(s)"
-        if not knots and self.doubt and len(ends) == 2:
-            # a view of the last verification doubted: act on the knots seen at that level
-            knots = [b for b in self.cell.detect(frame, self.cfg.verify_threshold).boxes if b.cls == "knot"]
-            seen += f", {len(knots)} at score {self.cfg.verify_threshold} after a doubtful verification"
+        if not knots and self.doubt and len(ends) == 2 and self.cfg.view_floor is not None:
+            # the last verification doubted: act on the knots seen at a lower score
+            knots = [b for b in self.cell.detect(frame, self.cfg.doubt_floor).boxes if b.cls == "knot"]
+            seen += f", {len(knots)} at score {self.cfg.doubt_floor} after a doubtful verification"
         self.doubt = False
         if not ends:
             return self._expose(frame, "no-endpoint:exposure", seen)
@@ -226,15 +231,19 @@ class Policy:
                 return out
             out.primitives.append(r.primitive)
             if s == n - 1 or self.cfg.intermediate_views:
-                det = self.cell.detect(self.cell.frame(), self.cfg.verify_threshold)
-                views.append(sum(b.cls == "knot" for b in det.boxes))
-        seen_at = [i for i, v in enumerate(views) if v]
-        if seen_at:
+                det = self.cell.detect(self.cell.frame(), self.cfg.view_floor)
+                views.append(max((b.score for b in det.boxes if b.cls == "knot"), default=0.0))
+        if self.cfg.view_floor is None:  # the ablation: a knot at the operating threshold
+            p_knot = float(any(views))
+        else:
+            p_knot = 1.0 - float(np.prod([1.0 - v for v in views]))
+        scores = ", ".join(f"{v:.2f}" for v in views)
+        if p_knot >= self.cfg.done_below:
             self.doubt = True
-            obs = f"knot seen in view(s) {seen_at} of {len(views)}"
+            obs = f"P(knot) {p_knot:.2f} from {len(views)} view(s) (max knot scores {scores})"
             out.decision = self._decide("no-knot:incremental-reidemeister:knot-seen", "", obs, observation=obs)
             return out
-        obs = f"no knot in any of {len(views)} view(s)"
+        obs = f"P(knot) {p_knot:.2f} < {self.cfg.done_below} over {len(views)} view(s) (max knot scores {scores})"
         out.decision = self._decide("no-knot:done", "", obs, observation=obs)
         out.done = True
         return out

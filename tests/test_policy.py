@@ -126,25 +126,30 @@ def test_two_endpoints_no_knot_verifies_with_views_and_says_done():
     stages = [c for c in cell.commands if isinstance(c, m.IncrementalReidemeisterStage)]
     assert [c.stage for c in stages] == [0, 1, 2, 3]
     assert stages[0].left_grasp[0] < 0 < stages[0].right_grasp[0]
-    # a view after every stage (three on the way, one after the lay-out), at the doubt threshold
-    assert cell.detect_thresholds == [None, 0.3, 0.3, 0.3, 0.3]
+    # a view after every stage (three on the way, one after the lay-out), every knot box asked for
+    assert cell.detect_thresholds == [None, 0.02, 0.02, 0.02, 0.02]
     assert cell.trace_modes == ["endpoint", "endpoint"]
 
 
-def test_a_knot_at_one_waypoint_blocks_done_and_is_acted_on_next():
-    doubtful = box_at(0.0, 0.05, "knot", 20, score=0.45)
-    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END], [], [doubtful], [], []])
-    pol = Policy(cell, POLICIES["sgtm2"], seed=1_000_000)
+def test_views_combine_into_the_probability_of_a_knot():
+    def verify(scores):
+        views = [[box_at(0.0, 0.05, "knot", 20, score=x)] if x else [] for x in scores]
+        cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END], *views])
+        return Policy(cell, POLICIES["sgtm2"], seed=1_000_000), cell
+
+    pol, cell = verify([0.0, 0.3, 0.0, 0.0])  # P(knot) 0.3: sure enough
+    assert pol.step(0).done
+    pol, cell = verify([0.22, 0.22, 0.22, 0.22])  # no view is sure, together they doubt: 1 - 0.78^4 = 0.63
     out = pol.step(0)
     assert not out.done and out.decision.branch == "no-knot:incremental-reidemeister:knot-seen"
-    assert "view(s) [1]" in out.decision.uncertainty.observation
-    # next step: no knot at the operating threshold, but the doubtful one is looked for again
-    cell.detections = [[LEFT_END, RIGHT_END], [doubtful]]
+    assert "P(knot) 0.63" in out.decision.uncertainty.observation
+    # next step: no knot at the operating threshold; the doubtful one is looked for lower, acted on
+    cell.detections = [[LEFT_END, RIGHT_END], [box_at(0.0, 0.05, "knot", 20, score=0.22)]]
     cell.traces = [trace(), trace()]
     cell.cp = cp_result()
     out = pol.step(1)
     assert out.decision.branch == "certain:cage-pinch"
-    assert cell.detect_thresholds[-2:] == [None, 0.3]
+    assert cell.detect_thresholds[-2:] == [None, 0.1]
 
 
 def test_ablation_looks_only_after_the_move():
