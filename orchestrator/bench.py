@@ -105,6 +105,7 @@ def run(args) -> int:
                               stdout=router_log, stderr=subprocess.STDOUT)
     stacks: list[Stack] = []
     lock = threading.Lock()
+    stopping = threading.Event()
     q: queue.Queue = queue.Queue()
     for j in todo:
         q.put(j)
@@ -124,6 +125,8 @@ def run(args) -> int:
                 try:
                     r = report_json(rollout(bus, req))
                 except BusError as e:
+                    if stopping.is_set():  # the benchmark was interrupted: not the rollout's failure
+                        return
                     r = error_result(job, str(e))
                 with lock:
                     results.append(r)
@@ -156,6 +159,7 @@ def run(args) -> int:
         print(f"sgtm bench: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
+        stopping.set()
         print(f"sgtm bench: interrupted; {len(results)} results kept in {results_path} (--resume goes on)", file=sys.stderr)
         return 130
     finally:

@@ -63,3 +63,27 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     k = s["knots"][0]
     o = ens(C.crop_input(rgb, depth, C.crop_geometry(k["box"]), np.asarray(s["centerline"])[:5]))
     assert o.heatmaps.shape == (2, C.CROP, C.CROP) and 0.0 <= o.cage_score <= 1.0
+
+
+def test_datagen_from_recordings_renders_recorded_training_states_only(tmp_path):
+    """States met in a recorded rollout become labelled frames; evaluation seeds never do."""
+    from schemas import Array, encode, keys
+    from schemas import messages as m
+    from services.recorder.mcap_sink import McapSink
+    from services.world.datagen import generate_from_recordings
+    from services.world.world import World
+
+    w = World()
+    w.reset(1, 5)
+    rec = tmp_path / "train_rollout.mcap"
+    sink = McapSink(str(rec))
+    for seed in (5, 1_000_005):  # one training seed, one evaluation seed
+        st = m.SimState(seq=1, sim_time_s=0.0, tier=1, seed=seed, cable=Array.of(w.cable_points()),
+                        state={k: Array.of(np.asarray(v)) for k, v in w.get_state().items()})
+        sink.write(keys.key("default", "motion", "state"), encode(st), 1, 1)
+    sink.close()
+    meta = generate_from_recordings([str(rec)], str(tmp_path / "out"), renders_per_state=2, progress=False)
+    assert meta["n"] == 2  # the training state, twice; the evaluation one skipped
+    labels = [json.loads(line) for line in (tmp_path / "out" / "labels.jsonl").read_text().splitlines()]
+    assert {x["seed"] for x in labels} == {5} and len(labels[0]["knots"]) == 1
+    assert (tmp_path / "out" / labels[0]["image"]).stat().st_size > 10_000

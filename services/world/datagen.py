@@ -139,8 +139,6 @@ def _add_coco(coco: dict, s: dict) -> None:
 
 def make_chain(args: tuple[int, int, int, int, int]) -> list[dict]:
     """All frames of one world seed: (tier, seed, states, width, height) -> samples."""
-    import cv2
-
     from services.motion.primitives import execute
     from services.world.camera import Camera
     from services.world.world import World
@@ -153,16 +151,8 @@ def make_chain(args: tuple[int, int, int, int, int]) -> list[dict]:
     out = []
     after = "initial"
     for k in range(states):
-        lab, tr = label(world.cable_points(), cam.project, cam.width, cam.height)
-        for _ in range(renders):  # the same state under other lighting, shade and noise
-            render_seed = int(rng.integers(1 << 31))
-            f = cam.render(seed=render_seed)
-            _, png = cv2.imencode(".png", cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR))
-            _, dpng = cv2.imencode(".png", np.clip(f.depth * 1000.0, 0, 65535).astype(np.uint16))
-            out.append({"tier": tier, "seed": seed, "state": k, "after": after, "render_seed": render_seed,
-                        "rgb_png": png.tobytes(), "depth_png": dpng.tobytes(), "intrinsics": list(f.intrinsics),
-                        "camera_pose": np.asarray(f.world_from_camera).tolist(),
-                        "cable": np.round(world.cable_points(), 6).tolist(), **lab})
+        samples, tr = render_samples(world, cam, rng, renders, tier=tier, seed=seed, state=k, after=after)
+        out += samples
         if k + 1 < states:
             for _ in range(6):  # a refused command moves nothing: draw another
                 cmd = random_primitive(world, tr, rng)
@@ -172,6 +162,105 @@ def make_chain(args: tuple[int, int, int, int, int]) -> list[dict]:
             after = f"{cmd.__struct_config__.tag}:{res.status}"
     cam.close()
     return out
+
+
+def write_samples(root: Path, chains, n: int, coco: dict, bar=None) -> int:
+    """Write the samples of `chains` (lists of samples) as frames 0, 1, ... up to `n`."""
+    written = 0
+    with open(root / "labels.jsonl", "w") as lf:
+        for chain in chains:
+            for s in chain:
+                if written >= n:
+                    return written
+                name = f"{written:06d}.png"
+                (root / "images" / name).write_bytes(s.pop("rgb_png"))
+                (root / "depth" / name).write_bytes(s.pop("depth_png"))
+                s |= {"id": written, "image": f"images/{name}", "depth": f"depth/{name}", "width": s.pop("width_px"),
+                      "height": s.pop("height_px")}
+                lf.write(json.dumps(s, default=_jsonable) + "\n")
+                _add_coco(coco, s)
+                written += 1
+                if bar is not None:
+                    bar.update(1)
+    return written
+
+
+def render_samples(world, cam, rng, renders: int, **info) -> tuple[list[dict], object]:
+    """The world's current state, labelled, under `renders` lightings; and its truth."""
+    import cv2
+
+    lab, tr = label(world.cable_points(), cam.project, cam.width, cam.height)
+    out = []
+    for _ in range(renders):  # the same state under other lighting, shade and noise
+        render_seed = int(rng.integers(1 << 31))
+        f = cam.render(seed=render_seed)
+        _, png = cv2.imencode(".png", cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR))
+        _, dpng = cv2.imencode(".png", np.clip(f.depth * 1000.0, 0, 65535).astype(np.uint16))
+        out.append({**info, "render_seed": render_seed, "rgb_png": png.tobytes(), "depth_png": dpng.tobytes(),
+                    "intrinsics": list(f.intrinsics), "camera_pose": np.asarray(f.world_from_camera).tolist(),
+                    "cable": np.round(world.cable_points(), 6).tolist(), "width_px": cam.width, "height_px": cam.height,
+                    **lab})
+    return out, tr
+
+
+def recorded_states(paths: list[str]):
+    """(tier, seed, seq, state) of every world state in rollout recordings, training seeds only;
+    also counts those skipped for being evaluation seeds."""
+    from replay.reader import Recording
+    from schemas import codec
+    from schemas import messages as m
+
+    skipped = 0
+    for path in paths:
+        for r in Recording(path):
+            if not r.key.endswith("/motion/state"):
+                continue
+            st = codec.decode(r.data, m.SimState)
+            if st.seed >= TRAIN_SEED_LIMIT:
+                skipped += 1
+                continue
+            yield st.tier, st.seed, st.seq, {k: a.numpy() for k, a in st.state.items()}
+    if skipped:
+        print(f"datagen: skipped {skipped} states of evaluation seeds (>= {TRAIN_SEED_LIMIT:,})", file=sys.stderr)
+
+
+def generate_from_recordings(paths: list[str], out: str, renders_per_state: int = 2, width: int = 640,
+                             height: int = 480, n: int | None = None, progress: bool = True) -> dict:
+    """Frames of the states met in recorded rollouts (the paper's data gathered during
+    rollouts, as in DAgger): each state restored exactly, labelled from its truth, rendered."""
+    from services.world.camera import Camera
+    from services.world.world import World
+
+    root = Path(out)
+    (root / "images").mkdir(parents=True, exist_ok=True)
+    (root / "depth").mkdir(exist_ok=True)
+    world = World()
+    cam = Camera(world, width, height)
+    coco = {"images": [], "annotations": [], "categories": [{"id": 1, "name": "endpoint"}, {"id": 2, "name": "knot"}]}
+    t0 = time.time()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(unit="frame", desc="datagen from recordings", file=sys.stderr)
+
+    def chains():
+        for tier, seed, seq, state in recorded_states(paths):
+            world.set_state(state)
+            rng = np.random.default_rng([seed, seq, 11])
+            yield render_samples(world, cam, rng, renders_per_state, tier=tier, seed=seed, state=seq, after="rollout")[0]
+
+    try:
+        written = write_samples(root, chains(), n or 10**9, coco, bar)
+    finally:
+        cam.close()
+        if bar is not None:
+            bar.close()
+    (root / "annotations.json").write_text(json.dumps(coco))
+    meta = {"n": written, "from_recordings": [str(p) for p in paths], "renders_per_state": renders_per_state,
+            "width": width, "height": height, "seconds": round(time.time() - t0, 1)}
+    (root / "meta.json").write_text(json.dumps(meta, indent=2))
+    return meta
 
 
 def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, height: int = 480,
@@ -189,40 +278,22 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, heigh
     tasks = [((i % 3) + 1, seed + i, states_per_seed, renders_per_state, width, height) for i in range(n_chains)]
     coco = {"images": [], "annotations": [], "categories": [{"id": 1, "name": "endpoint"}, {"id": 2, "name": "knot"}]}
     t0 = time.time()
-    written = 0
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=n, unit="frame", desc="datagen", file=sys.stderr)
-    with open(root / "labels.jsonl", "w") as lf:
-        ctx = mp.get_context("spawn")  # never fork: a forked MuJoCo/GL or Zenoh state hangs
-        pool = ctx.Pool(jobs) if jobs > 1 else None
-        results = pool.imap(make_chain, tasks) if pool else map(make_chain, tasks)
-        try:
-            for chain in results:
-                for s in chain:
-                    if written >= n:
-                        break
-                    name = f"{written:06d}.png"
-                    (root / "images" / name).write_bytes(s.pop("rgb_png"))
-                    (root / "depth" / name).write_bytes(s.pop("depth_png"))
-                    s |= {"id": written, "image": f"images/{name}", "depth": f"depth/{name}", "width": width, "height": height}
-                    lf.write(json.dumps(s, default=_jsonable) + "\n")
-                    _add_coco(coco, s)
-                    written += 1
-                    if bar:
-                        bar.update(1)
-        finally:
-            if pool:
-                pool.terminate()
-            if bar:
-                bar.close()
+    ctx = mp.get_context("spawn")  # never fork: a forked MuJoCo/GL or Zenoh state hangs
+    pool = ctx.Pool(jobs) if jobs > 1 else None
+    try:
+        written = write_samples(root, pool.imap(make_chain, tasks) if pool else map(make_chain, tasks), n, coco, bar)
+    finally:
+        if pool:
+            pool.terminate()
+        if bar is not None:
+            bar.close()
     (root / "annotations.json").write_text(json.dumps(coco))
-    meta = {"n": written, "seed": seed, "seeds": [seed, seed + n_chains - 1], "states_per_seed": states_per_seed, "renders_per_state": renders_per_state,
-            "width": width, "height": height, "seconds": round(time.time() - t0, 1)}
-    (root / "meta.json").write_text(json.dumps(meta, indent=2))
-    return meta
+    return len(out)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -232,6 +303,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", help="output folder")
     p.add_argument("--relabel", metavar="DIR", default=None,
                    help="instead: derive the labels of an existing folder again from its stored centre lines")
+    p.add_argument("--from-recordings", nargs="+", metavar="MCAP", default=None,
+                   help="instead: frames of the world states in these rollout recordings (training seeds only)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (spawned)")
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
@@ -242,6 +315,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.relabel:
         print(json.dumps({"relabelled": relabel(args.relabel)}))
+        return 0
+    if args.from_recordings:
+        if not args.out:
+            print("sgtm datagen --from-recordings: --out is required", file=sys.stderr)
+            return 2
+        print(json.dumps(generate_from_recordings(args.from_recordings, args.out, args.renders_per_state, args.width,
+                                                  args.height, args.n)))
         return 0
     if args.n is None or args.seed is None or not args.out:
         print("sgtm datagen: --n, --seed and --out are required (or --relabel DIR)", file=sys.stderr)
