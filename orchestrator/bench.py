@@ -113,7 +113,7 @@ def run(args) -> int:
     n_cells = min(args.jobs, len(todo)) or 0
 
     def worker(cell: str) -> None:
-        with Bus(endpoint, cell=cell, name=f"bench-{cell}") as bus:
+        with Bus(endpoint, cell=cell, name=cell) as bus:
             while True:
                 try:
                     job = q.get_nowait()

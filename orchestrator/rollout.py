@@ -111,7 +111,10 @@ class TruthTracker:
     def __init__(self, bus: Bus):
         self.by_seq: dict[int, m.GroundTruth] = {}
         self.cv = threading.Condition()
-        bus.subscribe_typed("motion", "truth", self._on_truth)
+        self.sub = bus.subscribe_typed("motion", "truth", self._on_truth)
+
+    def close(self) -> None:
+        self.sub.undeclare()
 
     def _on_truth(self, gt: m.GroundTruth) -> None:
         with self.cv:
@@ -196,6 +199,8 @@ def run_rollout(bus: Bus, req: m.RunRollout, publish: bool = True, retries: int 
     except (SystemFailure, BusError) as e:
         state, detail = "error", str(e)
         log.error("rollout ends with a system error: %s", e)
+    finally:
+        truth.close()  # one subscription per rollout, not one more for every rollout served
     untangled = bool(final is not None and final.knots == 0)
     in_time = done_time is not None and done_time <= req.time_limit_s
     report = m.RolloutReport(

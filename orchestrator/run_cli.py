@@ -90,7 +90,10 @@ def run(args) -> int:
         return 2
     endpoint = ",".join(bus_endpoints(args.bus))
     cell = default_cell(args.cell)
-    record = os.path.abspath(args.record or default_record_path())
+    from services.recorder.__main__ import free_path
+
+    # an existing file is never overwritten: the recording goes beside it (and is reported)
+    record = free_path(os.path.abspath(args.record or default_record_path()))
     Path(record).parent.mkdir(parents=True, exist_ok=True)
     router, alive = running(endpoint, cell)
     stack = recorder = None
