@@ -104,15 +104,17 @@ def plot_knots_over_time(results: list[dict], path: str, time_limit_s: float = 9
     grid = [time_limit_s * i / 300 for i in range(301)]
     fig, axes = plt.subplots(1, len(tiers), figsize=(5 * len(tiers), 3.6), squeeze=False)
     for ax, tier in zip(axes[0], tiers):
+        top = float(tier)
         for policy in sorted({r["policy"] for r in results if r["tier"] == tier}):
             rs = [r for r in results if r["tier"] == tier and r["policy"] == policy]
             curves = [knots_curve(r, grid) for r in rs]
             mean = [statistics.fmean(c[i] for c in curves) for i in range(len(grid))]
             ax.plot(grid, mean, label=f"{policy} (n={len(rs)})")
+            top = max(top, max(mean))
         ax.set_title(f"Tier {tier}: average knots over time")
         ax.set_xlabel("robot time (s)")
         ax.set_ylabel("knots")
-        ax.set_ylim(-0.05, tier + 0.2)
+        ax.set_ylim(-0.05, top + 0.3)
         ax.grid(alpha=0.3)
         ax.legend()
     fig.tight_layout()
