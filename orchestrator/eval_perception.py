@@ -25,7 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from orchestrator.policy import pairing_reaches
+from orchestrator.pixels import deproject
+from orchestrator.policy import centre, pairing_reaches
 from schemas import messages as m
 
 EVAL_SEED_START = 1_000_000
@@ -83,10 +84,6 @@ def iou(a, b) -> float:
     iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
     u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - ix * iy
     return ix * iy / u if u > 0 else 0.0
-
-
-def centre(b):
-    return ((b[0] + b[2]) / 2, (b[1] + b[3]) / 2)
 
 
 @dataclass
@@ -154,19 +151,6 @@ def first_knot_from(sc: Scene, endpoint: int) -> int | None:
     if not ks:
         return None
     return min(range(len(ks)), key=lambda i: ks[i].arc[0]) if endpoint == 0 else max(range(len(ks)), key=lambda i: ks[i].arc[1])
-
-
-def deproject(frame: m.CameraFrame, uv) -> tuple[float, float, float]:
-    """A pixel to the world frame through the frame's depth and camera pose."""
-    d = frame.depth.numpy()
-    u, v = int(round(uv[0])), int(round(uv[1]))
-    h, w = d.shape
-    patch = d[max(0, v - 2): v + 3, max(0, u - 2): u + 3]
-    z = float(patch[patch > 0].min()) if (patch > 0).any() else float(np.median(d[d > 0]))
-    K = frame.intrinsics
-    pc = np.array([(uv[0] - K.cx) / K.fx * z, (uv[1] - K.cy) / K.fy * z, z, 1.0])
-    p = np.asarray(frame.camera_pose) @ pc
-    return (float(p[0]), float(p[1]), float(p[2]))
 
 
 def untie(state: dict, cage, pinch, separation: float) -> bool:
@@ -249,7 +233,7 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
             # only knots the arms can untie where they lie (an exposure first is the policy's business)
             if ki.oracle is not None and len(untie_jobs) < untie_n and pairing_reaches(np.asarray(ki.oracle.cage), np.asarray(ki.oracle.pinch)):
                 sep = min(1.05, tr.length_m + margin)
-                untie_jobs.append((sc.state, deproject(sc.frame, cp.cage), deproject(sc.frame, cp.pinch),
+                untie_jobs.append((sc.state, tuple(map(float, deproject(sc.frame, cp.cage))), tuple(map(float, deproject(sc.frame, cp.pinch))),
                                    tuple(ki.oracle.cage), tuple(ki.oracle.pinch), sep, min(1.05, ki.oracle.tail_length_m + margin)))
     for state, c, p, oc, op, sep, osep in tqdm(untie_jobs, desc="untie in sim", unit="knot", file=sys.stderr):
         res.untie_pred.append(untie(state, c, p, sep))

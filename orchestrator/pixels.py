@@ -30,9 +30,8 @@ def deproject(frame: m.CameraFrame, uv) -> np.ndarray:
     """One pixel to a world point: the nearest depth in a 5x5 patch (the cable's top, not the
     table beside it), the table's depth where the patch has none."""
     d = frame.depth.numpy()
-    h, w = d.shape
     u, v = int(round(float(uv[0]))), int(round(float(uv[1])))
-    patch = d[max(0, v - 2): max(0, v + 3), max(0, u - 2): max(0, u + 3)]
+    patch = d[max(0, v - 2): v + 3, max(0, u - 2): u + 3]
     z = float(patch[patch > 0].min()) if (patch > 0).any() else table_depth(frame)
     return _rays(frame, np.array([float(uv[0])]), np.array([float(uv[1])]), np.array([z]))[0]
 
@@ -70,6 +69,14 @@ def cable_mask(rgb: np.ndarray) -> np.ndarray:
     return gray > table + max(0.5 * (bright - table), 40.0)
 
 
+def within_reach(points: np.ndarray) -> np.ndarray:
+    """Which world points (K x 3) an arm reaches where they lie: on or just above the table
+    (heights clipped to 0..5 cm, so a cable end hanging below the edge counts by where it is)."""
+    p = np.asarray(points, float).copy()
+    p[..., 2] = np.clip(p[..., 2], 0.0, 0.05)
+    return reachable_any(p)
+
+
 def cable_world_points(frame: m.CameraFrame, stride: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (K x 2, u v) of the cable, every `stride`-th, and their world points (K x 3)."""
     mask = cable_mask(frame.rgb.numpy())
@@ -87,9 +94,7 @@ def boundary_points(frame: m.CameraFrame, band_m: float = 0.04) -> tuple[np.ndar
     px, W = cable_world_points(frame)
     if len(px) == 0:
         return px, W
-    at_table = W.copy()
-    at_table[:, 2] = np.clip(at_table[:, 2], 0.0, 0.05)
-    inside = reachable_any(at_table)
+    inside = within_reach(W)
     h, w = frame.depth.shape
     border = (px[:, 0] < 6) | (px[:, 1] < 6) | (px[:, 0] > w - 7) | (px[:, 1] > h - 7)
     out = ~inside | border

@@ -15,15 +15,14 @@ results. It never reads the world's ground truth.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-
-from msgspec.structs import replace
 from typing import Protocol
 
 import numpy as np
+from msgspec.structs import replace
 
 from orchestrator import pixels
 from schemas import messages as m
-from services.robot import MAX_SEPARATION, WORKSPACE_CENTRE, reachable, reachable_any
+from services.robot import MAX_SEPARATION, WORKSPACE_CENTRE, reachable
 
 TAIL_POINTS = 12  # trace points handed to the cage-pinch network (the segment entering the knot)
 SNAP_PX = 6.0  # grasp pixels move onto the nearest cable pixel this close (at 640 px width)
@@ -86,6 +85,15 @@ def centre(box) -> tuple[float, float]:
 
 def _tag(cmd: m.Message) -> str:
     return cmd.__struct_config__.tag
+
+
+def _exposure(grasp: np.ndarray, plan: tuple[str, np.ndarray]) -> m.Exposure:
+    arm, target = plan
+    return m.Exposure(id="", grasp=tuple(map(float, grasp)), target=tuple(map(float, target)), arm=arm)
+
+
+def _snap_px(frame: m.CameraFrame) -> float:
+    return SNAP_PX * frame.intrinsics.width / 640
 
 
 def pairing_reaches(a: np.ndarray, b: np.ndarray, lift: float = 0.05) -> bool:
@@ -162,8 +170,7 @@ class Policy:
         knot = knots[t.target]
         tail = t.paths[t.best][-TAIL_POINTS:]
         cp = self.cell.cagepinch(frame, knot.box, tail, self.cfg.cagepinch_members)
-        snap = SNAP_PX * frame.intrinsics.width / 640
-        cage, pinch = (np.array(pixels.grasp_point(frame, uv, snap)) for uv in (cp.cage, cp.pinch))
+        cage, pinch = (np.array(pixels.grasp_point(frame, uv, _snap_px(frame))) for uv in (cp.cage, cp.pinch))
         unc = {"trace": t.status, "network": cp.status}
         detail = (f"{seen}; trace {t.length_m:.2f} m to knot {t.target}; cage-pinch score "
                   f"{cp.cage_score * cp.pinch_score:.2f} (kappa {cp.kappa:.2f})")
@@ -198,7 +205,7 @@ class Policy:
         for e in ends:
             t = self.cell.trace(frame, centre(e.box), "endpoint", [])
             uv = t.paths[t.best][-1] if t.paths and t.best >= 0 else centre(e.box)
-            pts.append(np.array(pixels.grasp_point(frame, uv, SNAP_PX * frame.intrinsics.width / 640)))
+            pts.append(np.array(pixels.grasp_point(frame, uv, _snap_px(frame))))
         left, right = sorted(pts, key=lambda p: p[0])
         if not (reachable("left", left) and reachable("right", right)):
             return None
@@ -260,11 +267,11 @@ class Policy:
         """Pull a segment of cable that leaves the reachable workspace in the image, sampled
         at random (seeded), toward the centre. With none in the image, the visible cable
         farthest from the centre is pulled in instead."""
-        px, W = pixels.boundary_points(frame)
+        _, W = pixels.boundary_points(frame)
         if len(W) == 0:
             _, W = pixels.cable_world_points(frame)
             if len(W):
-                W = W[reachable_any(np.clip(W, [-9, -9, 0], [9, 9, 0.05]))]
+                W = W[pixels.within_reach(W)]
             if len(W) == 0:
                 return None
             dist = np.linalg.norm(W[:, :2] - WORKSPACE_CENTRE[:2], axis=1)
@@ -275,7 +282,7 @@ class Policy:
             g = W[i]
             plan = pixels.pull_toward_centre(g, WORKSPACE_CENTRE, self.cfg.exposure_pull_m)
             if plan:
-                return m.Exposure(id="", grasp=tuple(map(float, g)), target=tuple(map(float, plan[1])), arm=plan[0])
+                return _exposure(g, plan)
         return None
 
     def _knot_exposure(self, frame, knot: m.Box) -> m.Exposure | None:
@@ -287,7 +294,7 @@ class Policy:
         b = knot.box
         outside = ~((px[:, 0] >= b[0]) & (px[:, 0] <= b[2]) & (px[:, 1] >= b[1]) & (px[:, 1] <= b[3]))
         kc = pixels.deproject(frame, centre(b))
-        cand = list(np.nonzero(outside & reachable_any(np.clip(W, [-9, -9, 0], [9, 9, 0.05])))[0])
+        cand = list(np.nonzero(outside & pixels.within_reach(W))[0])
         if not cand:
             return None
         cand.sort(key=lambda i: float(np.linalg.norm(W[i, :2] - kc[:2])))
@@ -296,5 +303,5 @@ class Policy:
             g = W[i]
             plan = pixels.pull_toward_centre(g, g + (KNOT_EXPOSE_CENTRE - kc), shift)
             if plan:
-                return m.Exposure(id="", grasp=tuple(map(float, g)), target=tuple(map(float, plan[1])), arm=plan[0])
+                return _exposure(g, plan)
         return None

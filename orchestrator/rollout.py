@@ -19,11 +19,11 @@ from typing import Callable
 import msgspec
 import numpy as np
 
+from orchestrator import pixels
 from orchestrator.policy import POLICIES, Policy
 from schemas import codec
 from schemas import messages as m
 from services.bus import Bus, BusError, BusTimeout, MissingServices, RemoteError, ServiceGone
-from services.robot import reachable_any
 
 log = logging.getLogger("sgtm.orchestrator")
 
@@ -140,7 +140,7 @@ def failure_mode(state: str, done: bool, untangled: bool, in_time: bool, final: 
     if done and not untangled:
         return "C"
     if final is not None:
-        knot_out = any(not bool(reachable_any(np.clip(np.asarray(k.cage), [-9, -9, 0], [9, 9, 0.05]))) for k in final.knot_list)
+        knot_out = bool(final.knot_list) and not pixels.within_reach(np.array([k.cage for k in final.knot_list])).all()
         if final.outside_workspace >= 0.5 or knot_out:
             return "B"
     return "A"

@@ -76,7 +76,7 @@ def export(path: str, out: str, cell: str | None = None) -> dict:
         p = keys.parse(r.key)
         if p is None or p[0] != cell:
             continue
-        service, topic = p[1], p[2]
+        service = p[1]
         msg = codec.decode(r.data, AnyMessage)
         stream.set_time("log_time", timestamp=r.log_time_ns * 1e-9)
         stream.set_time("step", sequence=step)

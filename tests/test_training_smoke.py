@@ -32,6 +32,8 @@ def test_datagen_writes_coco_and_labels(tiny_data):
     s = labels[0]
     assert s["seed"] < 1_000_000 and len(s["centerline"]) == 141 and s["knots"][0]["kind"] in ("overhand", "figure8")
     assert (tiny_data / s["image"]).exists() and (tiny_data / s["depth"]).exists()
+    meta = json.loads((tiny_data / "meta.json").read_text())  # how it was made
+    assert meta["n"] == 4 and meta["seeds"] == [8, 9]
 
 
 def test_datagen_refuses_evaluation_seeds(tmp_path):

@@ -293,7 +293,11 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, heigh
         if bar is not None:
             bar.close()
     (root / "annotations.json").write_text(json.dumps(coco))
-    return len(out)
+    meta = {"n": written, "seed": seed, "seeds": [seed, seed + n_chains - 1], "states_per_seed": states_per_seed,
+            "renders_per_state": renders_per_state, "width": width, "height": height,
+            "seconds": round(time.time() - t0, 1)}
+    (root / "meta.json").write_text(json.dumps(meta, indent=2))
+    return meta
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -73,7 +73,6 @@ options are kept in `KnotInfo.options`.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
