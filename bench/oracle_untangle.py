@@ -46,6 +46,7 @@ import numpy as np  # noqa: E402
 
 from schemas import messages as m  # noqa: E402
 from services.motion import primitives as PR  # noqa: E402
+from services.robot import pairing_reaches  # noqa: E402
 from services.world import truth as TR  # noqa: E402
 from services.world.world import World  # noqa: E402
 
@@ -69,15 +70,6 @@ def _oracle_knot(tr):
     return next((x for x in tr.knot_list if x.oracle is not None), None)
 
 
-def _pairing_reaches(cage, pinch, lift: float = 0.05) -> bool:
-    """One arm reaches the cage point and the other the pinch point, also lifted by `lift`
-    (the dilation lifts before it pulls)."""
-    up = np.array([0.0, 0.0, lift])
-    return any(bool(PR.reachable(a, cage)) and bool(PR.reachable(b, pinch))
-               and bool(PR.reachable(a, cage + up)) and bool(PR.reachable(b, pinch + up))
-               for a, b in (("left", "right"), ("right", "left")))
-
-
 def exposure_command(P: np.ndarray, ki, seed: int, k: int, minimal: bool = False):
     """The exposure for a knot no arm pairing reaches: grasp the cable EXPOSE_OFFSET beyond
     the knot's arc on the standing side (away from the free end it is untied from, so the
@@ -98,7 +90,7 @@ def exposure_command(P: np.ndarray, ki, seed: int, k: int, minimal: bool = False
         o = ki.oracle
         u = shift / max(np.linalg.norm(shift), 1e-9)
         ok = [f for f in np.linspace(0.1, 1.0, 19)
-              if _pairing_reaches(o.cage + [*(f * shift + 0.05 * u), 0], o.pinch + [*(f * shift + 0.05 * u), 0])]
+              if pairing_reaches(o.cage + [*(f * shift + 0.05 * u), 0], o.pinch + [*(f * shift + 0.05 * u), 0])]
         fs = [min(ok[0], 1.0)] + list(fs) if ok else fs
     for f in fs:
         t = np.array([*(g[:2] + f * shift), 0.02])
@@ -128,7 +120,7 @@ def run_seed(world: World, seed: int, tries: int, margin: float, rule: str = "in
         ki = _oracle_knot(tr)
         # exposure (not a dilation): bring a knot that no arm pairing reaches to the middle
         n_exp = 0
-        while ki is not None and not _pairing_reaches(ki.oracle.cage, ki.oracle.pinch) \
+        while ki is not None and not pairing_reaches(ki.oracle.cage, ki.oracle.pinch) \
                 and n_exp < max_exposures:
             cmd = exposure_command(world.cable_points(), ki, seed, len(rec["exposures"]), minimal_exposure)
             if cmd is None:
@@ -140,7 +132,7 @@ def run_seed(world: World, seed: int, tries: int, margin: float, rule: str = "in
             rec["robot_s"] += res.robot_time_s
             rec["exposures"].append({"before_try": k, "status": res.status, "reason": res.reason,
                                      "robot_s": res.robot_time_s, "knots": tr.knots,
-                                     "reaches": bool(ki is not None and _pairing_reaches(ki.oracle.cage, ki.oracle.pinch))})
+                                     "reaches": bool(ki is not None and pairing_reaches(ki.oracle.cage, ki.oracle.pinch))})
             n_exp += 1
             if tr.untangled:
                 break

@@ -26,8 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from orchestrator.pixels import deproject
-from orchestrator.policy import centre, pairing_reaches
+from orchestrator.policy import centre
 from schemas import messages as m
+from services.robot import pairing_reaches
 
 EVAL_SEED_START = 1_000_000
 ENDPOINT_MATCH_PX = 10.0
@@ -231,7 +232,7 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
             res.cp_certain.append(cp.status == "NETWORK_CERTAIN")
             ki = sc.analysis.knot_list[want]
             # only knots the arms can untie where they lie (an exposure first is the policy's business)
-            if ki.oracle is not None and len(untie_jobs) < untie_n and pairing_reaches(np.asarray(ki.oracle.cage), np.asarray(ki.oracle.pinch)):
+            if ki.oracle is not None and len(untie_jobs) < untie_n and pairing_reaches(ki.oracle.cage, ki.oracle.pinch):
                 sep = min(1.05, tr.length_m + margin)
                 untie_jobs.append((sc.state, tuple(map(float, deproject(sc.frame, cp.cage))), tuple(map(float, deproject(sc.frame, cp.pinch))),
                                    tuple(ki.oracle.cage), tuple(ki.oracle.pinch), sep, min(1.05, ki.oracle.tail_length_m + margin)))

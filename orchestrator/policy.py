@@ -22,7 +22,7 @@ from msgspec.structs import replace
 
 from orchestrator import pixels
 from schemas import messages as m
-from services.robot import MAX_SEPARATION, WORKSPACE_CENTRE, reachable
+from services.robot import MAX_SEPARATION, WORKSPACE_CENTRE, pairing_reaches, reachable
 
 TAIL_POINTS = 12  # trace points handed to the cage-pinch network (the segment entering the knot)
 SNAP_PX = 6.0  # grasp pixels move onto the nearest cable pixel this close (at 640 px width)
@@ -94,13 +94,6 @@ def _exposure(grasp: np.ndarray, plan: tuple[str, np.ndarray]) -> m.Exposure:
 
 def _snap_px(frame: m.CameraFrame) -> float:
     return SNAP_PX * frame.intrinsics.width / 640
-
-
-def pairing_reaches(a: np.ndarray, b: np.ndarray, lift: float = 0.05) -> bool:
-    """One arm reaches `a` and the other `b`, also lifted by `lift` (a dilation lifts first)."""
-    up = np.array([0.0, 0.0, lift])
-    return any(bool(reachable(x, a)) and bool(reachable(y, b)) and bool(reachable(x, a + up)) and bool(reachable(y, b + up))
-               for x, y in (("left", "right"), ("right", "left")))
 
 
 class Policy:

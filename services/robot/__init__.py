@@ -45,3 +45,12 @@ def reachable(arm, xyz) -> bool | np.ndarray:
 
 def reachable_any(xyz) -> bool | np.ndarray:
     return reachable(0, xyz) | reachable(1, xyz)
+
+
+def pairing_reaches(a, b, lift: float = 0.05) -> bool:
+    """One arm reaches `a` and the other `b`, also lifted by `lift` (a dilation lifts before
+    it pulls)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    up = np.array([0.0, 0.0, lift])
+    return any(bool(reachable(x, a)) and bool(reachable(y, b)) and bool(reachable(x, a + up)) and bool(reachable(y, b + up))
+               for x, y in (("left", "right"), ("right", "left")))
