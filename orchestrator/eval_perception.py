@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from orchestrator.pixels import deproject
-from orchestrator.policy import centre
+from orchestrator.pixels import grasp_point
+from orchestrator.policy import SNAP_PX, centre
 from schemas import messages as m
 from services.robot import pairing_reaches
 
@@ -107,7 +107,9 @@ class Tally:
 class Results:
     endpoint: Tally = field(default_factory=Tally)
     knot: Tally = field(default_factory=Tally)
-    traces: list = field(default_factory=list)  # (certain, correct)
+    # (certain, reached the first knot from the endpoint, reached the first *detected* knot):
+    # the tracer can only stop in a box the detector gave it, so the third judges the tracer alone
+    traces: list = field(default_factory=list)
     endpoint_traces: list = field(default_factory=list)
     cage_err: list = field(default_factory=list)
     pinch_err: list = field(default_factory=list)
@@ -147,11 +149,13 @@ def match_detections(boxes: list[m.Box], sc: Scene, width: int, res: Results):
     return got_e, got_k
 
 
-def first_knot_from(sc: Scene, endpoint: int) -> int | None:
+def first_knot_from(sc: Scene, endpoint: int, among=None) -> int | None:
+    """The truth knot met first along the cable from an endpoint (of `among` indices, if given)."""
     ks = sc.truth.knot_list
-    if not ks:
+    idx = [i for i in range(len(ks)) if among is None or i in among]
+    if not idx:
         return None
-    return min(range(len(ks)), key=lambda i: ks[i].arc[0]) if endpoint == 0 else max(range(len(ks)), key=lambda i: ks[i].arc[1])
+    return min(idx, key=lambda i: ks[i].arc[0]) if endpoint == 0 else max(idx, key=lambda i: ks[i].arc[1])
 
 
 def untie(state: dict, cage, pinch, separation: float) -> bool:
@@ -216,7 +220,9 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
             want = first_knot_from(sc, e)
             hit = knots[tr.target] if tr.target >= 0 else None
             right = hit is not None and want is not None and iou(hit.box, sc.truth.knot_list[want].box_px) >= KNOT_IOU
-            res.traces.append((tr.status == "TRACE_CERTAIN", right))
+            want_seen = first_knot_from(sc, e, among=got_k)
+            right_seen = hit is not None and want_seen is not None and hit is got_k[want_seen]
+            res.traces.append((tr.status == "TRACE_CERTAIN", right, right_seen))
             if tr.status != "TRACE_CERTAIN" or not right:
                 continue
             tail = tr.paths[tr.best][-12:]
@@ -234,7 +240,8 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
             # only knots the arms can untie where they lie (an exposure first is the policy's business)
             if ki.oracle is not None and len(untie_jobs) < untie_n and pairing_reaches(ki.oracle.cage, ki.oracle.pinch):
                 sep = min(1.05, tr.length_m + margin)
-                untie_jobs.append((sc.state, tuple(map(float, deproject(sc.frame, cp.cage))), tuple(map(float, deproject(sc.frame, cp.pinch))),
+                snap = SNAP_PX * width / 640  # the grasp targets exactly as the policy makes them
+                untie_jobs.append((sc.state, grasp_point(sc.frame, cp.cage, snap), grasp_point(sc.frame, cp.pinch, snap),
                                    tuple(ki.oracle.cage), tuple(ki.oracle.pinch), sep, min(1.05, ki.oracle.tail_length_m + margin)))
     for state, c, p, oc, op, sep, osep in tqdm(untie_jobs, desc="untie in sim", unit="knot", file=sys.stderr):
         res.untie_pred.append(untie(state, c, p, sep))
@@ -245,14 +252,15 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
 def summary(res: Results) -> dict:
     share = lambda xs: round(sum(xs) / len(xs), 4) if xs else None  # noqa: E731
     med = lambda xs: round(statistics.median(xs), 2) if xs else None  # noqa: E731
-    certain = [c for c, _ in res.traces]
+    certain = [c for c, _, _ in res.traces]
     ecertain = [c for c, _ in res.endpoint_traces]
     return {
         "endpoint_precision": round(res.endpoint.precision(), 4), "endpoint_recall": round(res.endpoint.recall(), 4),
         "knot_precision": round(res.knot.precision(), 4), "knot_recall": round(res.knot.recall(), 4),
         "endpoint_precision_at_0.99": round(res.endpoint.hi_true / max(1, res.endpoint.hi_all), 4),
         "knot_precision_at_0.99": round(res.knot.hi_true / max(1, res.knot.hi_all), 4),
-        "trace_certain_share": share(certain), "trace_certain_correct": share([r for c, r in res.traces if c]),
+        "trace_certain_share": share(certain), "trace_certain_correct": share([r for c, r, _ in res.traces if c]),
+        "trace_certain_correct_of_detected": share([r for c, _, r in res.traces if c]),
         "endpoint_trace_certain_share": share(ecertain),
         "endpoint_trace_correct": share([r for c, r in res.endpoint_traces if c]),
         "cage_px_error": med(res.cage_err), "pinch_px_error": med(res.pinch_err),
@@ -270,6 +278,7 @@ def print_table(d: dict) -> None:
             ("knots: precision / recall", f"{d['knot_precision']:.3f} / {d['knot_recall']:.3f}", "0.95 / 0.97"),
             ("share true of boxes >= 0.99 (endpoint, knot)", f"{d['endpoint_precision_at_0.99']:.3f}, {d['knot_precision_at_0.99']:.3f}", "0.99"),
             ("knot traces: certain share / certain correct", f"{d['trace_certain_share']} / {d['trace_certain_correct']}", "- / 0.98"),
+            ("  certain correct, of the knots detected", f"{d['trace_certain_correct_of_detected']}", "0.98"),
             ("endpoint traces: certain share / correct", f"{d['endpoint_trace_certain_share']} / {d['endpoint_trace_correct']}", ""),
             ("cage / pinch error (median px)", f"{d['cage_px_error']} / {d['pinch_px_error']}", ""),
             ("cage-pinch certain share", f"{d['cagepinch_certain_share']}", ""),

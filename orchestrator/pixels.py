@@ -15,6 +15,9 @@ from schemas import messages as m
 from services.robot import reachable, reachable_any
 
 
+CABLE_RADIUS_M = 0.0035  # the cable's nominal radius (its datasheet, as the policy would know it)
+
+
 def _rays(frame: m.CameraFrame, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
     K = frame.intrinsics
     pc = np.stack([(u - K.cx) / K.fx * z, (v - K.cy) / K.fy * z, z, np.ones_like(z)], -1)
@@ -27,12 +30,14 @@ def table_depth(frame: m.CameraFrame) -> float:
 
 
 def deproject(frame: m.CameraFrame, uv) -> np.ndarray:
-    """One pixel to a world point: the nearest depth in a 5x5 patch (the cable's top, not the
-    table beside it), the table's depth where the patch has none."""
+    """One pixel to a world point on the cable's top: the median of the five nearest depths
+    in a 5x5 patch (the cable, not the table beside it; the nearest alone sits millimetres
+    high, biased by the depth noise), the table's depth where the patch has none."""
     d = frame.depth.numpy()
     u, v = int(round(float(uv[0]))), int(round(float(uv[1])))
     patch = d[max(0, v - 2): v + 3, max(0, u - 2): u + 3]
-    z = float(patch[patch > 0].min()) if (patch > 0).any() else table_depth(frame)
+    valid = np.sort(patch[patch > 0])
+    z = float(np.median(valid[:5])) if len(valid) else table_depth(frame)
     return _rays(frame, np.array([float(uv[0])]), np.array([float(uv[1])]), np.array([z]))[0]
 
 
@@ -53,12 +58,13 @@ def snap_to_cable(frame: m.CameraFrame, uv, radius_px: float) -> tuple[float, fl
 
 
 def grasp_point(frame: m.CameraFrame, uv, snap_px: float = 0.0) -> tuple[float, float, float]:
-    """A grasp target for a pixel (first moved onto the cable within `snap_px`): its world
-    point, no lower than the table top."""
+    """A grasp target for a pixel (first moved onto the cable within `snap_px`): the cable's
+    centre line under its seen top, one nominal radius down, and no lower than that above the
+    table."""
     if snap_px > 0:
         uv = snap_to_cable(frame, uv, snap_px)
     p = deproject(frame, uv)
-    return (float(p[0]), float(p[1]), float(max(p[2], 0.0)))
+    return (float(p[0]), float(p[1]), float(max(p[2] - CABLE_RADIUS_M, CABLE_RADIUS_M)))
 
 
 def cable_mask(rgb: np.ndarray) -> np.ndarray:

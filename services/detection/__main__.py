@@ -17,7 +17,8 @@ from schemas import messages as m
 from services.bus import run_service
 from services.detection import model as D
 from services.detection.knotfilter import is_simple_loop
-from services.nets import set_threads
+from services.tracing.tracer import cable_mask
+from services.nets import fuse_for_inference, set_threads
 
 OPERATING_THRESHOLD = 0.99
 
@@ -25,6 +26,7 @@ OPERATING_THRESHOLD = 0.99
 class Detector:
     def __init__(self, weights: Path = D.WEIGHTS, threshold: float = OPERATING_THRESHOLD, loop_filter: bool = True):
         self.model, self.calib, self.meta = D.load(weights)
+        fuse_for_inference(self.model)
         self.threshold = threshold
         self.loop_filter = loop_filter
 
@@ -32,10 +34,12 @@ class Detector:
     def detect(self, rgb, depth, threshold: float | None = None) -> list[m.Box]:
         thr = self.threshold if threshold is None else threshold
         out = self.model(torch.from_numpy(D.frame_input(rgb, depth))[None])
-        boxes = []
+        boxes, mask = [], None
         for cls, box, score in D.decode(out, self.calib, thr, self.model.cfg.max_boxes):
-            if cls == "knot" and self.loop_filter and is_simple_loop(rgb, box):
-                continue
+            if cls == "knot" and self.loop_filter:
+                mask = cable_mask(rgb) if mask is None else mask  # once per frame, not per box
+                if is_simple_loop(rgb, box, mask):
+                    continue
             boxes.append(m.Box(cls=cls, box=tuple(round(float(x), 2) for x in box), score=round(score, 6)))
         return boxes
 

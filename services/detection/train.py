@@ -33,15 +33,18 @@ MATCH_IOU = 0.5  # a knot box is right at this IoU
 # --- data -----------------------------------------------------------------------------------
 
 
-def load_split(folder: str) -> list[dict]:
-    root = Path(folder)
-    if not (root / "labels.jsonl").exists():
-        raise FileNotFoundError(f"{root}: no labels.jsonl (make data with `sgtm datagen`)")
+def load_split(folders: str | list[str]) -> list[dict]:
+    """The frames of one or more `sgtm datagen` folders (for example the first data and the
+    states met in rollouts, DAgger-style)."""
     out = []
-    for line in open(root / "labels.jsonl"):
-        s = json.loads(line)
-        s["_root"] = str(root)
-        out.append(s)
+    for folder in [folders] if isinstance(folders, str) else folders:
+        root = Path(folder)
+        if not (root / "labels.jsonl").exists():
+            raise FileNotFoundError(f"{root}: no labels.jsonl (make data with `sgtm datagen`)")
+        for line in open(root / "labels.jsonl"):
+            s = json.loads(line)
+            s["_root"] = str(root)
+            out.append(s)
     return out
 
 
@@ -258,7 +261,7 @@ def calibrate(model, val) -> tuple[D.Calibration, dict]:
 # --- training -------------------------------------------------------------------------------
 
 
-def train(data: str, val: str | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
+def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
           threads: int, init: str | None = None, log=print) -> dict:
     set_threads(threads)
     torch.manual_seed(seed)

@@ -24,8 +24,10 @@ def split_held_out(train: list[dict], val: list[dict]) -> tuple[list[dict], list
 
 
 def add_common_args(p: argparse.ArgumentParser, weights: str, steps: int, batch: int) -> None:
-    p.add_argument("--data", required=True, help="training frames (an `sgtm datagen` folder)")
-    p.add_argument("--val", default=None, help="held-out frames (default: every tenth world seed of --data)")
+    p.add_argument("--data", required=True, nargs="+", metavar="DIR",
+                   help="training frames: one or more `sgtm datagen` folders")
+    p.add_argument("--val", default=None, nargs="+", metavar="DIR",
+                   help="held-out frames (default: every tenth world seed of --data)")
     p.add_argument("--out", default=weights, help="where to write the weights")
     p.add_argument("--steps", type=int, default=steps)
     p.add_argument("--batch", type=int, default=batch)
