@@ -194,7 +194,7 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
     width = scenes[0].frame.intrinsics.width
     untie_jobs = []
     for sc in tqdm(scenes, desc="perception", unit="frame", file=sys.stderr):
-        t_step = time.perf_counter()
+        t_step, not_step = time.perf_counter(), 0.0
         t = time.perf_counter()
         det = bus.call("detection", m.DetectRequest(id="", frame=sc.frame), timeout=60)
         res.latency["detection"].append((time.perf_counter() - t) * 1e3)
@@ -206,6 +206,7 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
             t = time.perf_counter()
             tr = bus.call("tracing", m.TraceRequest(id="", frame=sc.frame, start=centre(eb.box), mode="endpoint"), timeout=60)
             res.latency["tracing"].append((time.perf_counter() - t) * 1e3)
+            not_step += time.perf_counter() - t  # a Reidemeister grasp's trace, not part of the knot step
             if tr.status != "TRACE_OFF_CABLE":
                 ok = False
                 if tr.status == "TRACE_CERTAIN" and tr.paths:
@@ -230,7 +231,7 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
             cp = bus.call("cagepinch", m.CagePinchRequest(id="", frame=sc.frame, crop_box=hit.box, trace_tail=tail), timeout=60)
             res.latency["cagepinch"].append((time.perf_counter() - t) * 1e3)
             if not step_done:
-                res.latency["step"].append((time.perf_counter() - t_step) * 1e3)
+                res.latency["step"].append((time.perf_counter() - t_step - not_step) * 1e3)
                 step_done = True
             kt = sc.truth.knot_list[want]
             res.cage_err.append(math.dist(cp.cage, kt.cage_px))
@@ -302,6 +303,28 @@ def start_services(endpoint: str, cell: str, extra: dict[str, list[str]]) -> lis
     return procs
 
 
+def cached_scenes(path: str | None, n: int, seed: int, width: int, height: int) -> list[Scene]:
+    """make_scenes, kept in `path` (a pickle this command wrote) and read back when it was made
+    with the same n, seed and frame size."""
+    import pickle
+
+    key = {"n": n, "seed": seed, "width": width, "height": height}
+    if path and os.path.exists(path):
+        with open(path, "rb") as f:
+            kept = pickle.load(f)
+        if kept.get("key") == key:
+            print(f"eval: {n} held-out states read from {path}", file=sys.stderr)
+            return kept["scenes"]
+        print(f"eval: {path} holds other states ({kept.get('key')}); making them again", file=sys.stderr)
+    scenes = make_scenes(n, seed, width, height)
+    if path:
+        tmp = f"{path}.tmp"
+        with open(tmp, "wb") as f:
+            pickle.dump({"key": key, "scenes": scenes}, f, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(tmp, path)
+    return scenes
+
+
 def add_parser(sub) -> None:
     p = sub.add_parser("eval", help="evaluate against the simulated world's ground truth")
     es = p.add_subparsers(dest="eval_what", required=True)
@@ -313,6 +336,9 @@ def add_parser(sub) -> None:
     q.add_argument("--detection-weights", default=None)
     q.add_argument("--cagepinch-weights", default=None)
     q.add_argument("--kappa", type=float, default=None)
+    q.add_argument("--scenes", default=None, metavar="FILE",
+                   help="keep the held-out states in FILE and reuse them when n, seed and size match "
+                        "(they do not depend on the weights, and making them is most of the time)")
     q.add_argument("--width", type=int, default=640)
     q.add_argument("--height", type=int, default=480)
 
@@ -323,7 +349,7 @@ def run(args) -> int:
     from services.bus import Bus
 
     try:
-        scenes = make_scenes(args.n, args.seed, args.width, args.height)
+        scenes = cached_scenes(args.scenes, args.n, args.seed, args.width, args.height)
     except ValueError as e:
         print(f"sgtm eval perception: {e}", file=sys.stderr)
         return 2

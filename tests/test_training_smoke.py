@@ -89,3 +89,14 @@ def test_datagen_from_recordings_renders_recorded_training_states_only(tmp_path)
     labels = [json.loads(line) for line in (tmp_path / "out" / "labels.jsonl").read_text().splitlines()]
     assert {x["seed"] for x in labels} == {5} and len(labels[0]["knots"]) == 1
     assert (tmp_path / "out" / labels[0]["image"]).stat().st_size > 10_000
+
+
+def test_held_out_split_is_by_world_seed_and_takes_extra_seeds():
+    from services.nets.training import split_held_out
+
+    frames = [{"seed": s, "i": i} for s in (0, 9, 19, 900010, 900013) for i in range(2)]
+    tr, va = split_held_out(frames, [], also=(900013,))
+    assert {f["seed"] for f in va} == {9, 19, 900013} and {f["seed"] for f in tr} == {0, 900010}
+    assert len(tr) + len(va) == len(frames)
+    tr, va = split_held_out(frames, [{"seed": 5}])  # a validation folder replaces the rule
+    assert tr == frames and va == [{"seed": 5}]

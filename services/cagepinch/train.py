@@ -166,10 +166,11 @@ def train_member(exs, steps: int, batch: int, lr: float, seed: int, label: str) 
     return net
 
 
-def train(data: str, val: str | None, out: Path, steps: int, batch: int, lr: float, seed: int, members: int, threads: int) -> dict:
+def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, lr: float, seed: int,
+          members: int, threads: int, hold_out: tuple[int, ...] = ()) -> dict:
     set_threads(threads)
     t0 = time.time()
-    tr, va = split_held_out(load_split(data), load_split(val) if val else [])
+    tr, va = split_held_out(load_split(data), load_split(val) if val else [], tuple(hold_out))
     tr_ex, va_ex = knot_examples(tr), knot_examples(va)
     if not tr_ex:
         raise FileNotFoundError(f"{data}: no knots with oracle points to train on")
@@ -193,7 +194,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        train(args.data, args.val, Path(args.out), args.steps, args.batch, args.lr, args.seed, args.members, args.threads)
+        train(args.data, args.val, Path(args.out), args.steps, args.batch, args.lr, args.seed, args.members, args.threads,
+              args.hold_out)
     except FileNotFoundError as e:
         print(f"sgtm train cagepinch: {e}", file=sys.stderr)
         return 2

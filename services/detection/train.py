@@ -262,11 +262,11 @@ def calibrate(model, val) -> tuple[D.Calibration, dict]:
 
 
 def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
-          threads: int, init: str | None = None, log=print) -> dict:
+          threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), log=print) -> dict:
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    train_s, val_s = split_held_out(load_split(data), load_split(val) if val else [])
+    train_s, val_s = split_held_out(load_split(data), load_split(val) if val else [], tuple(hold_out))
     model = D.load(Path(init))[0] if init else D.CenterNetLite()  # continue from earlier weights
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = cosine_with_warmup(opt, steps)
@@ -285,7 +285,8 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     model.eval()
     calib, at99 = calibrate(model, val_s)
     meta = {"init": init, "train_frames": len(train_s), "val_frames": len(val_s), "steps": steps, "batch": batch, "crop": crop,
-            "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val}
+            "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val,
+            "hold_out": list(hold_out)}
     D.save(model, calib, out, meta)
     log(json.dumps(meta, indent=2))
     return meta
@@ -300,7 +301,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
-              args.init)
+              args.init, args.hold_out)
     except FileNotFoundError as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2

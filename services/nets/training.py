@@ -15,12 +15,13 @@ def cosine_with_warmup(opt: torch.optim.Optimizer, steps: int) -> torch.optim.lr
         opt, lambda k: min(1.0, (k + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(k, steps) / steps)))
 
 
-def split_held_out(train: list[dict], val: list[dict]) -> tuple[list[dict], list[dict]]:
-    """Without a validation folder, every tenth world seed (seed % 10 == 9) is held out, so
-    no held-out frame shares a world with a training frame."""
+def split_held_out(train: list[dict], val: list[dict], also: tuple[int, ...] = ()) -> tuple[list[dict], list[dict]]:
+    """Without a validation folder, every tenth world seed (seed % 10 == 9) and the seeds in
+    `also` are held out, so no held-out frame shares a world with a training frame."""
     if val:
         return train, val
-    return [s for s in train if s["seed"] % 10 != 9], [s for s in train if s["seed"] % 10 == 9]
+    held = lambda s: s["seed"] % 10 == 9 or s["seed"] in also  # noqa: E731
+    return [s for s in train if not held(s)], [s for s in train if held(s)]
 
 
 def add_common_args(p: argparse.ArgumentParser, weights: str, steps: int, batch: int) -> None:
@@ -28,6 +29,8 @@ def add_common_args(p: argparse.ArgumentParser, weights: str, steps: int, batch:
                    help="training frames: one or more `sgtm datagen` folders")
     p.add_argument("--val", default=None, nargs="+", metavar="DIR",
                    help="held-out frames (default: every tenth world seed of --data)")
+    p.add_argument("--hold-out", type=int, nargs="+", default=(), metavar="SEED",
+                   help="world seeds held out besides every tenth (e.g. one of a few rollout seeds)")
     p.add_argument("--out", default=weights, help="where to write the weights")
     p.add_argument("--steps", type=int, default=steps)
     p.add_argument("--batch", type=int, default=batch)
