@@ -262,14 +262,15 @@ def calibrate(model, val) -> tuple[D.Calibration, dict]:
 
 
 def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
-          threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), log=print) -> dict:
+          threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), calibrate_on: str = "all",
+          log=print) -> dict:
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     train_s, val_s = split_held_out(load_split(data), load_split(val) if val else [], tuple(hold_out))
     model = D.load(Path(init))[0] if init else D.CenterNetLite()  # continue from earlier weights
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
-    sched = cosine_with_warmup(opt, steps)
+    sched = cosine_with_warmup(opt, steps) if steps else None  # --steps 0 --init W: calibrate W again
     t0 = time.time()
     from tqdm import tqdm
 
@@ -283,10 +284,13 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
         ema = train_step(opt, sched, loss, ema)
         bar.set_postfix(loss=f"{ema:.3f}")
     model.eval()
-    calib, at99 = calibrate(model, val_s)
+    cal_s = val_s if calibrate_on == "all" else [s for s in val_s if s.get("after") != "rollout"]
+    if not cal_s:
+        raise FileNotFoundError(f"no held-out frames to calibrate on ({calibrate_on})")
+    calib, at99 = calibrate(model, cal_s)
     meta = {"init": init, "train_frames": len(train_s), "val_frames": len(val_s), "steps": steps, "batch": batch, "crop": crop,
             "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val,
-            "hold_out": list(hold_out)}
+            "hold_out": list(hold_out), "calibrated_on": calibrate_on, "calibration_frames": len(cal_s)}
     D.save(model, calib, out, meta)
     log(json.dumps(meta, indent=2))
     return meta
@@ -295,13 +299,16 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
 def add_args(p: argparse.ArgumentParser) -> None:
     add_common_args(p, str(D.WEIGHTS), steps=3000, batch=8)
     p.add_argument("--crop", type=int, default=256, help="training crop side (the network is fully convolutional)")
-    p.add_argument("--init", default=None, help="continue training from these weights")
+    p.add_argument("--init", default=None, help="continue training from these weights (with --steps 0: calibrate them again)")
+    p.add_argument("--calibrate-on", choices=("all", "generated"), default="all",
+                   help="held-out frames the scores are calibrated on: all, or only generated states "
+                        "(initial and after random primitives, not those of recorded rollouts)")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
-              args.init, args.hold_out)
+              args.init, args.hold_out, args.calibrate_on)
     except FileNotFoundError as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2
