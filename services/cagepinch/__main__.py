@@ -14,14 +14,12 @@ from schemas import Array
 from schemas import messages as m
 from services.bus import run_service
 from services.cagepinch import model as C
-from services.nets import fuse_for_inference, set_threads
+from services.nets import set_threads
 
 
 class CagePinch:
     def __init__(self, weights: Path, kappa: float | None, members: int | None):
         self.ens = C.load(weights)
-        for net in self.ens.members:
-            fuse_for_inference(net)
         self.kappa = self.ens.kappa if kappa is None else kappa
         self.members = members
 

@@ -17,8 +17,8 @@ from schemas import messages as m
 from services.bus import run_service
 from services.detection import model as D
 from services.detection.knotfilter import is_simple_loop
+from services.nets import set_threads
 from services.tracing.tracer import cable_mask
-from services.nets import fuse_for_inference, set_threads
 
 OPERATING_THRESHOLD = 0.99
 
@@ -26,7 +26,6 @@ OPERATING_THRESHOLD = 0.99
 class Detector:
     def __init__(self, weights: Path = D.WEIGHTS, threshold: float = OPERATING_THRESHOLD, loop_filter: bool = True):
         self.model, self.calib, self.meta = D.load(weights)
-        fuse_for_inference(self.model)
         self.threshold = threshold
         self.loop_filter = loop_filter
 

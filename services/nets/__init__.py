@@ -22,22 +22,6 @@ def set_threads(n: int | None = None) -> int:
     return n
 
 
-def fuse_for_inference(model: nn.Module) -> nn.Module:
-    """Fold every batch norm that follows a convolution into it (eval mode only): the same
-    function with one pass over the data fewer per layer, for the services. Training keeps
-    the unfused model."""
-    from torch.nn.utils.fusion import fuse_conv_bn_eval
-
-    model.eval()
-    for mod in model.modules():
-        if isinstance(mod, nn.Sequential):
-            for i in range(len(mod) - 1):
-                if isinstance(mod[i], nn.Conv2d) and isinstance(mod[i + 1], nn.BatchNorm2d):
-                    mod[i] = fuse_conv_bn_eval(mod[i], mod[i + 1])
-                    mod[i + 1] = nn.Identity()
-    return model
-
-
 class ConvBN(nn.Sequential):
     def __init__(self, cin: int, cout: int, k: int = 3, stride: int = 1):
         super().__init__(nn.Conv2d(cin, cout, k, stride, k // 2, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
