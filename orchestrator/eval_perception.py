@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from orchestrator.pixels import grasp_point
-from orchestrator.policy import SNAP_PX, centre
+from orchestrator.policy import centre, snap_radius_px
 from schemas import messages as m
 from services.robot import pairing_reaches
 
@@ -241,7 +241,7 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
             # only knots the arms can untie where they lie (an exposure first is the policy's business)
             if ki.oracle is not None and len(untie_jobs) < untie_n and pairing_reaches(ki.oracle.cage, ki.oracle.pinch):
                 sep = min(1.05, tr.length_m + margin)
-                snap = SNAP_PX * width / 640  # the grasp targets exactly as the policy makes them
+                snap = snap_radius_px(sc.frame)  # the grasp targets exactly as the policy makes them
                 untie_jobs.append((sc.state, grasp_point(sc.frame, cp.cage, snap), grasp_point(sc.frame, cp.pinch, snap),
                                    tuple(ki.oracle.cage), tuple(ki.oracle.pinch), sep, min(1.05, ki.oracle.tail_length_m + margin)))
     for state, c, p, oc, op, sep, osep in tqdm(untie_jobs, desc="untie in sim", unit="knot", file=sys.stderr):

@@ -92,7 +92,8 @@ def _exposure(grasp: np.ndarray, plan: tuple[str, np.ndarray]) -> m.Exposure:
     return m.Exposure(id="", grasp=tuple(map(float, grasp)), target=tuple(map(float, target)), arm=arm)
 
 
-def _snap_px(frame: m.CameraFrame) -> float:
+def snap_radius_px(frame: m.CameraFrame) -> float:
+    """SNAP_PX at the frame's resolution."""
     return SNAP_PX * frame.intrinsics.width / 640
 
 
@@ -163,7 +164,7 @@ class Policy:
         knot = knots[t.target]
         tail = t.paths[t.best][-TAIL_POINTS:]
         cp = self.cell.cagepinch(frame, knot.box, tail, self.cfg.cagepinch_members)
-        cage, pinch = (np.array(pixels.grasp_point(frame, uv, _snap_px(frame))) for uv in (cp.cage, cp.pinch))
+        cage, pinch = (np.array(pixels.grasp_point(frame, uv, snap_radius_px(frame))) for uv in (cp.cage, cp.pinch))
         unc = {"trace": t.status, "network": cp.status}
         detail = (f"{seen}; trace {t.length_m:.2f} m to knot {t.target}; cage-pinch score "
                   f"{cp.cage_score * cp.pinch_score:.2f} (kappa {cp.kappa:.2f})")
@@ -198,7 +199,7 @@ class Policy:
         for e in ends:
             t = self.cell.trace(frame, centre(e.box), "endpoint", [])
             uv = t.paths[t.best][-1] if t.paths and t.best >= 0 else centre(e.box)
-            pts.append(np.array(pixels.grasp_point(frame, uv, _snap_px(frame))))
+            pts.append(np.array(pixels.grasp_point(frame, uv, snap_radius_px(frame))))
         left, right = sorted(pts, key=lambda p: p[0])
         if not (reachable("left", left) and reachable("right", right)):
             return None

@@ -111,7 +111,7 @@ def relabel(folder: str, progress: bool = True) -> int:
     (after the ground truth's rules change), rewriting labels.jsonl and annotations.json."""
     root = Path(folder)
     lines = (root / "labels.jsonl").read_text().splitlines()
-    coco = {"images": [], "annotations": [], "categories": [{"id": 1, "name": "endpoint"}, {"id": 2, "name": "knot"}]}
+    coco = empty_coco()
     out = []
     it = lines
     if progress:
@@ -127,6 +127,16 @@ def relabel(folder: str, progress: bool = True) -> int:
     (root / "labels.jsonl").write_text("\n".join(out) + "\n")
     (root / "annotations.json").write_text(json.dumps(coco))
     return len(out)
+
+
+def empty_coco() -> dict:
+    return {"images": [], "annotations": [], "categories": [{"id": 1, "name": "endpoint"}, {"id": 2, "name": "knot"}]}
+
+
+def make_folders(root: Path) -> None:
+    """A datagen folder's image and depth folders."""
+    (root / "images").mkdir(parents=True, exist_ok=True)
+    (root / "depth").mkdir(exist_ok=True)
 
 
 def _add_coco(coco: dict, s: dict) -> None:
@@ -232,11 +242,10 @@ def generate_from_recordings(paths: list[str], out: str, renders_per_state: int 
     from services.world.world import World
 
     root = Path(out)
-    (root / "images").mkdir(parents=True, exist_ok=True)
-    (root / "depth").mkdir(exist_ok=True)
+    make_folders(root)
     world = World()
     cam = Camera(world, width, height)
-    coco = {"images": [], "annotations": [], "categories": [{"id": 1, "name": "endpoint"}, {"id": 2, "name": "knot"}]}
+    coco = empty_coco()
     t0 = time.time()
     bar = None
     if progress:
@@ -273,10 +282,9 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, heigh
         raise ValueError(f"training data uses world seeds below {TRAIN_SEED_LIMIT:,}: seeds {seed}..{seed + n_chains - 1} "
                          f"cross it (seeds from {TRAIN_SEED_LIMIT:,} up are for evaluation)")
     root = Path(out)
-    (root / "images").mkdir(parents=True, exist_ok=True)
-    (root / "depth").mkdir(exist_ok=True)
+    make_folders(root)
     tasks = [((i % 3) + 1, seed + i, states_per_seed, renders_per_state, width, height) for i in range(n_chains)]
-    coco = {"images": [], "annotations": [], "categories": [{"id": 1, "name": "endpoint"}, {"id": 2, "name": "knot"}]}
+    coco = empty_coco()
     t0 = time.time()
     bar = None
     if progress:
