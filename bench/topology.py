@@ -1,4 +1,4 @@
-"""Timing of the ground-truth knot counter (services/world/topology.py).
+"""Timing of the ground-truth knot counter (services/topology.py).
 
     python bench/topology.py [--reps 50]
 
@@ -18,7 +18,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from services.world import topology as T  # noqa: E402
+from services import topology as T  # noqa: E402
 
 
 def median_ms(fn, reps):

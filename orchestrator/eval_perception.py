@@ -161,7 +161,7 @@ def first_knot_from(sc: Scene, endpoint: int, among=None) -> int | None:
 def untie(state: dict, cage, pinch, separation: float) -> bool:
     """Execute one cage-pinch dilation from `state` in the simulated world: did a knot go?"""
     from services.motion.primitives import execute
-    from services.world.topology import count_knots
+    from services.topology import count_knots
 
     w = _world()
     w.set_state(state)

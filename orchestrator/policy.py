@@ -20,7 +20,7 @@ from typing import Protocol
 import numpy as np
 from msgspec.structs import replace
 
-from orchestrator import pixels
+from orchestrator import pixels, traced_topology
 from schemas import messages as m
 from services.robot import MAX_SEPARATION, WORKSPACE_CENTRE, pairing_reaches, reachable
 
@@ -50,6 +50,10 @@ class PolicyConfig:
     view_floor: float | None = 0.02
     done_below: float = 0.5
     doubt_floor: float = 0.1  # after a doubtful verification, knots down to this score are acted on
+    # before DONE, trace the laid-out cable end to end and count the knots of the traced
+    # diagram (orchestrator/traced_topology.py): loosened knots the detector misses
+    traced_topology: bool = True
+    cable_length_m: float = 2.7  # the cable's datasheet length: a whole-cable trace is this long
 
 
 POLICIES: dict[str, PolicyConfig] = {
@@ -57,7 +61,8 @@ POLICIES: dict[str, PolicyConfig] = {
     # the paper's ablation: no Reidemeister move on trace uncertainty, a single cage-pinch
     # network and no partial dilation, no intermediate views in the incremental Reidemeister move
     "sgtm2-u": PolicyConfig(name="sgtm2-u", reidemeister_on_trace_uncertainty=False, cagepinch_members=1,
-                            partial_dilation=False, intermediate_views=False, view_floor=None),
+                            partial_dilation=False, intermediate_views=False, view_floor=None,
+                            traced_topology=False),
 }
 
 
@@ -101,6 +106,7 @@ class Policy:
     def __init__(self, cell: Cell, config: PolicyConfig, seed: int):
         self.cell, self.cfg, self.seed = cell, config, seed
         self.doubt = False  # the last verification saw a knot below the operating threshold
+        self.traced_boxes: list = []  # knots the last verification's traced topology found
 
     # --- one step ---------------------------------------------------------------------------
 
@@ -115,7 +121,11 @@ class Policy:
             # the last verification doubted: act on the knots seen at a lower score
             knots = [b for b in self.cell.detect(frame, self.cfg.doubt_floor).boxes if b.cls == "knot"]
             seen += f", {len(knots)} at score {self.cfg.doubt_floor} after a doubtful verification"
-        self.doubt = False
+        if not knots and self.traced_boxes and len(ends) == 2:
+            # nothing has moved since the verification traced a knot the detector misses
+            knots = [m.Box(cls="knot", box=b, score=0.0) for b in self.traced_boxes]
+            seen += f", {len(knots)} from the traced topology"
+        self.doubt, self.traced_boxes = False, []
         if not ends:
             return self._expose(frame, "no-endpoint:exposure", seen)
         if len(ends) < 2 and not knots:
@@ -222,7 +232,7 @@ class Policy:
         n = self.cfg.n_stages
         d = self._decide("no-knot:incremental-reidemeister", "IncrementalReidemeisterStage/1", seen)
         out = StepOutcome(d)
-        views = []
+        views, last = [], None
         for s in range(n):
             r = self.cell.move(m.IncrementalReidemeisterStage(
                 id="", left_grasp=tuple(g[0]), right_grasp=tuple(g[1]), stage=s, n_stages=n,
@@ -232,8 +242,10 @@ class Policy:
                 return out
             out.primitives.append(r.primitive)
             if s == n - 1 or self.cfg.intermediate_views:
-                det = self.cell.detect(self.cell.frame(), self.cfg.view_floor)
+                view = self.cell.frame()
+                det = self.cell.detect(view, self.cfg.view_floor)
                 views.append(max((b.score for b in det.boxes if b.cls == "knot"), default=0.0))
+                last = (view, det)
         if self.cfg.view_floor is None:  # the ablation: a knot at the operating threshold
             p_knot = float(any(views))
         else:
@@ -245,9 +257,30 @@ class Policy:
             out.decision = self._decide("no-knot:incremental-reidemeister:knot-seen", "", obs, observation=obs)
             return out
         obs = f"P(knot) {p_knot:.2f} < {self.cfg.done_below} over {len(views)} view(s) (max knot scores {scores})"
+        if self.cfg.traced_topology:
+            topo = self._traced_topology(*last)
+            obs += f"; {topo.summary}" if topo else "; no whole-cable trace"
+            if topo and topo.knots:
+                self.traced_boxes = topo.knot_boxes
+                out.decision = self._decide("no-knot:incremental-reidemeister:knot-traced", "", obs, observation=obs)
+                return out
         out.decision = self._decide("no-knot:done", "", obs, observation=obs)
         out.done = True
         return out
+
+    def _traced_topology(self, frame, det) -> traced_topology.TracedTopology | None:
+        """The knots of the cable traced from one endpoint to the other (the other way round
+        if the first trace has no path of the cable's whole length); None without such a path
+        between the two most likely endpoints."""
+        ends = sorted((b for b in det.boxes if b.cls == "endpoint"), key=lambda b: -b.score)[:2]
+        if len(ends) < 2:
+            return None
+        for a, b in ((ends[0], ends[1]), (ends[1], ends[0])):
+            t = self.cell.trace(frame, centre(a.box), "knot", [b])
+            path = traced_topology.whole_cable_path(frame, t.paths, b.box, self.cfg.cable_length_m)
+            if path is not None:
+                return traced_topology.read(frame, path)
+        return None
 
     # --- exposure -----------------------------------------------------------------------------
 

@@ -4,8 +4,11 @@ from 1.2 m), so each test knows which branch must be taken and checks the comman
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
+from msgspec.structs import replace
 
 from orchestrator.policy import POLICIES, Policy
 from schemas import Array
@@ -236,3 +239,36 @@ def test_nothing_to_act_on_is_a_decision_without_a_command():
     cell = ScriptedCell(synthetic_frame([]), [[]])
     out = step(cell)
     assert out.decision.branch == "no-endpoint:none" and out.decision.primitive == "" and not cell.commands
+
+
+def test_a_knot_only_the_traced_topology_sees_withholds_done_and_is_acted_on():
+    from tests.test_traced_topology import drawn_frame, loose_overhand, to_px
+
+    P = loose_overhand()
+    uv = to_px(P)
+    ends = [m.Box(cls="endpoint", box=(u - 8, v - 8, u + 8, v + 8), score=0.999) for u, v in (uv[0], uv[-1])]
+    end_to_end = m.TraceResult(id="", status="TRACE_CERTAIN", paths=[[tuple(map(float, p)) for p in uv]], best=0,
+                               end_box=(0, 0, 1, 1), target=0, length_m=1.5)
+    # the detector sees the endpoints and no knot, in every view; this cable lies 1.5 m long
+    cfg = dataclasses.replace(POLICIES["sgtm2"], cable_length_m=1.5)
+    cell = ScriptedCell(drawn_frame(P), [ends, [], [], [], ends], traces=[end_to_end])
+    pol = Policy(cell, cfg, seed=1_000_000)
+    out = pol.step(0)
+    assert not out.done and out.decision.branch == "no-knot:incremental-reidemeister:knot-traced"
+    assert "traced topology: 1 knot(s)" in out.decision.uncertainty.observation
+    assert cell.trace_modes[-1] == "knot"  # from one endpoint to the other
+    # next step: still no knot detected; the traced knot is traced to and acted on
+    cell.detections = [ends]
+    cell.traces = [trace(), trace()]
+    cell.cp = cp_result()
+    out = pol.step(1)
+    assert out.decision.branch == "certain:cage-pinch"
+    assert "1 from the traced topology" in out.decision.detail
+    # a trace that does not run the cable's whole length proves nothing: DONE stands
+    short = replace(end_to_end, paths=[end_to_end.paths[0][:40] + end_to_end.paths[0][-3:]])
+    cell = ScriptedCell(drawn_frame(P), [ends, [], [], [], ends], traces=[short, short])
+    out = Policy(cell, cfg, seed=1_000_000).step(0)
+    assert out.done and "no whole-cable trace" in out.decision.uncertainty.observation
+    # and the ablation has no such check: the same views end in DONE
+    cell = ScriptedCell(drawn_frame(P), [ends, ends], traces=[end_to_end])
+    assert step(cell, "sgtm2-u").done

@@ -1,4 +1,4 @@
-"""Ground-truth knot counting (services/world/topology.py) on analytic curves.
+"""Ground-truth knot counting (services/topology.py) on analytic curves.
 
 Knotted cables come from parametric closed knots opened up with long tails
 (`topology.knotted_cable`); unknotted tangles with many crossings from random planar
@@ -15,7 +15,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from services.world import topology as T
+from services import topology as T
 
 kfh = pytest.importorskip("knot_floer_homology")
 

@@ -9,7 +9,7 @@ import pytest
 
 from schemas import codec
 from schemas.messages import GroundTruth
-from services.world import topology as T
+from services import topology as T
 from services.world import truth as TR
 from services.world.model import TABLE_HALF_X
 

@@ -28,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _truth_dict(world) -> dict:
-    from services.world.topology import count_knots, knot_arcs
+    from services.topology import count_knots, knot_arcs
 
     pts = world.cable_points()
     kc = count_knots(pts)

@@ -42,7 +42,7 @@ def strand_gap(points: np.ndarray) -> float:
 
 def count_knots(points: np.ndarray):
     """The topology module's knot count (closed several ways, `agreed` when they agree)."""
-    from .topology import count_knots as _count
+    from services.topology import count_knots as _count
     return _count(np.asarray(points, float))
 
 

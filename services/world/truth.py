@@ -78,7 +78,7 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import topology as T
+from services import topology as T
 from .model import TABLE_HALF_X, TABLE_HALF_Y, TABLE_TOP_Z
 from .reach import reachable, reachable_any
 

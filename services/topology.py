@@ -1,4 +1,5 @@
-"""Ground-truth knot counting from a cable centre line (evaluation only).
+"""Knot counting from a cable centre line: the world's ground truth (evaluation) and the policy's
+perceived topology (orchestrator/traced_topology.py) both call it. Pure numpy.
 
 Pipeline (see ../shared/SIM-NOTES.md, "Counting knots from the state"):
 

@@ -1,0 +1,139 @@
+"""The knot count of the cable as the policy sees it, a check on DONE.
+
+The detector is trained on compact knots. A cage-pinch dilation that does not untie a knot
+loosens it to 20-40 cm of loops, which the detector then scores like plain cable (best
+scores 0.0-0.3 in the verification views of the false DONEs of docs/bench). Such a knot
+still shows as crossings. So before DONE the policy traces the cable from one endpoint to
+the other (the tracing service, knot mode, the other endpoint's box as the target), reads
+which strand is on top at each crossing of the traced path from the depth, and counts the
+knots of that diagram (services/topology.py, the invariant the world's ground truth uses).
+
+Over or under: beside a crossing the upper strand rests on the lower one, so along the
+upper pass the cable is a few millimetres higher than along the lower pass. The heights are
+sampled along each pass a little beyond the other strand's width, where it is not occluded.
+
+The count is only as good as the trace: a path that jumps between strands where they meet
+at a shallow angle skips a loop and is the diagram of a different curve. The cable's length
+tells: of the tracer's final paths, only one that reaches the other endpoint after the
+cable's whole length (within `LENGTH_TOLERANCE`) is read. Without one, the check says
+nothing and DONE stands on the detector's views alone.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from orchestrator import pixels
+from services import topology
+from services.tracing.tracer import cable_mask
+
+STEP_PX = 1.5  # the traced path is resampled this finely (px at 640 px width)
+SIDE_PX = (2.5, 6.0)  # heights are sampled this far along a pass, either side of a crossing
+MIN_DZ_M = 0.001  # passes closer in height than this: the crossing is ambiguous
+BOX_PAD_PX = 6.0  # a knot's box: its arc's traced pixels padded by this (at 640 px width)
+# A path from one endpoint's box centre into the other's is the cable's length less a
+# centimetre or two (2.66-2.69 m of 2.7 m on the calibration rollouts); paths that skipped a
+# loop were 0.15 m or more short.
+LENGTH_TOLERANCE = 0.04
+
+
+@dataclass
+class TracedTopology:
+    knots: int
+    agreed: bool  # every closure of the traced diagram gave the same count
+    crossings: int
+    ambiguous: int  # crossings whose passes differed in height by less than MIN_DZ_M
+    path: np.ndarray  # K x 2 pixels, the resampled trace
+    knot_boxes: list[tuple[float, float, float, float]]  # each knot's pixel box, from the trace's start
+
+    @property
+    def summary(self) -> str:
+        return (f"traced topology: {self.knots} knot(s) over {self.crossings} crossing(s)"
+                f"{', closures disagree' if not self.agreed else ''}"
+                f"{f', {self.ambiguous} ambiguous' if self.ambiguous else ''}")
+
+
+def resample(path_px, step: float) -> np.ndarray:
+    """The polyline at even `step` spacing (its last point kept)."""
+    p = np.asarray(path_px, float)
+    L = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(p, axis=0), axis=1))])
+    s = np.append(np.arange(0.0, L[-1], step), L[-1])
+    return np.stack([np.interp(s, L, p[:, 0]), np.interp(s, L, p[:, 1])], 1)
+
+
+def _pass_height(frame, q: np.ndarray, L: np.ndarray, s: float, mask: np.ndarray, side: tuple[float, float]) -> float:
+    """Median world height of the cable along the path at arc lengths s +- side (px), where
+    the pixel is cable; NaN with no such pixel."""
+    ds = np.linspace(side[0], side[1], 5)
+    at = np.concatenate([s + ds, s - ds])
+    at = at[(at >= 0) & (at <= L[-1])]
+    u = np.rint(np.interp(at, L, q[:, 0])).astype(int)
+    v = np.rint(np.interp(at, L, q[:, 1])).astype(int)
+    h, w = mask.shape
+    ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    u, v = u[ok], v[ok]
+    on = mask[v, u] > 0
+    if not on.any():
+        return float("nan")
+    u, v = u[on], v[on]
+    d = frame.depth.numpy()[v, u].astype(np.float64)
+    return float(np.median(pixels._rays(frame, u.astype(float), v.astype(float), d)[:, 2]))
+
+
+def path_length_m(frame, path_px) -> float:
+    """Length along the cable of a pixel path: each step times the metres per pixel at its
+    depth (a pinhole over a nearly level table)."""
+    p = np.asarray(path_px, float)
+    if len(p) < 2:
+        return 0.0
+    d = frame.depth.numpy()
+    h, w = d.shape
+    mid = np.rint((p[1:] + p[:-1]) / 2).astype(int)
+    z = d[np.clip(mid[:, 1], 0, h - 1), np.clip(mid[:, 0], 0, w - 1)].astype(np.float64)
+    return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1) * z / frame.intrinsics.fx))
+
+
+def whole_cable_path(frame, paths, target_box, cable_length_m: float) -> list | None:
+    """Of a trace's final paths, the one that ends in `target_box` (the other endpoint's)
+    with a length nearest the cable's, if within LENGTH_TOLERANCE of it; else None."""
+    x0, y0, x1, y1 = target_box
+    best, best_err = None, LENGTH_TOLERANCE * cable_length_m
+    for p in paths:
+        if len(p) < 2 or not (x0 - 1 <= p[-1][0] <= x1 + 1 and y0 - 1 <= p[-1][1] <= y1 + 1):
+            continue
+        err = abs(path_length_m(frame, p) - cable_length_m)
+        if err <= best_err:
+            best, best_err = p, err
+    return best
+
+
+def read(frame, path_px) -> TracedTopology:
+    """The knot count of the traced path `path_px` (pixels, start to end) in `frame`."""
+    scale = frame.intrinsics.width / 640
+    q = resample(path_px, STEP_PX * scale)
+    L = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
+    flat = np.column_stack([q, np.zeros(len(q))])
+    cr = topology.crossings(flat)
+    mask = cable_mask(frame.rgb.numpy())
+    side = (SIDE_PX[0] * scale, SIDE_PX[1] * scale)
+    z = np.zeros(len(q))
+    ambiguous = 0
+    for si, sj in zip(cr.s_i, cr.s_j):
+        hi, hj = (_pass_height(frame, q, L, float(np.interp(s, np.arange(len(L)), L)), mask, side) for s in (si, sj))
+        if not (abs(hi - hj) >= MIN_DZ_M):  # NaN too
+            ambiguous += 1
+        k = int(si if hi > hj else sj)  # the upper pass's segment
+        z[k] = z[min(k + 1, len(z) - 1)] = 1.0
+    # image (u right, v down) to a right-handed table frame; only the diagram matters
+    P = np.column_stack([q[:, 0], -q[:, 1], z])
+    kc = topology.count_knots(P)
+    boxes = []
+    if kc.count:
+        pad = BOX_PAD_PX * scale
+        for i0, i1, _ in topology.knot_arcs(P):
+            a = q[i0: i1 + 1]
+            boxes.append((float(a[:, 0].min() - pad), float(a[:, 1].min() - pad),
+                          float(a[:, 0].max() + pad), float(a[:, 1].max() + pad)))
+    return TracedTopology(kc.count, kc.agreed, len(cr), ambiguous, q, boxes)

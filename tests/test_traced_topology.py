@@ -1,0 +1,76 @@
+"""The policy's traced topology (orchestrator/traced_topology.py): the knots of a traced path,
+with over and under read from the depth. Frames are drawn from 3D centre lines with a
+z-buffer, so the depth shows the upper strand at every crossing as a real camera would."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from orchestrator import traced_topology
+from schemas import Array
+from schemas import messages as m
+from services import topology
+
+W, H, F, Z = 640, 480, 500.0, 1.2
+
+
+def to_px(P: np.ndarray) -> np.ndarray:
+    return np.column_stack([P[:, 0] * F / Z + W / 2, -P[:, 1] * F / Z + H / 2])
+
+
+def drawn_frame(P: np.ndarray) -> m.CameraFrame:
+    """An overhead 640x480 frame of the centre line P (N x 3, metres): a white cable 3 px wide
+    on a dark table, its depth the camera's distance to each segment, higher segments drawn
+    over lower ones."""
+    rgb = np.full((H, W, 3), 40, np.uint8)
+    depth = np.full((H, W), Z, np.float32)
+    uv = np.rint(to_px(P)).astype(np.int32)
+    for k in np.argsort(P[:-1, 2] + P[1:, 2]):
+        a, b = tuple(map(int, uv[k])), tuple(map(int, uv[k + 1]))
+        cv2.line(rgb, a, b, (235, 235, 235), 3)
+        cv2.line(depth, a, b, float(Z - (P[k, 2] + P[k + 1, 2]) / 2), 3)
+    pose = np.array([[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, Z], [0, 0, 0, 1]], float)
+    return m.CameraFrame(seq=1, rgb=Array.of(rgb), depth=Array.of(depth),
+                         intrinsics=m.Intrinsics(width=W, height=H, fx=F, fy=F, cx=W / 2, cy=H / 2),
+                         camera_pose=pose.tolist())
+
+
+def loose_overhand() -> np.ndarray:
+    P, _ = topology.knotted_cable(("overhand",), sizes=[0.13], length=1.6)
+    return P
+
+
+def same_picture_no_knot(P: np.ndarray) -> np.ndarray:
+    """The same projection with each strand above every earlier one: always unknotted."""
+    Q = P.copy()
+    Q[:, 2] = 0.005 + 0.04 * np.linspace(0, 1, len(P))
+    return Q
+
+
+def test_a_traced_overhand_is_one_knot_with_its_box():
+    P = loose_overhand()
+    assert topology.count_knots(P).count == 1
+    uv = to_px(P)
+    t = traced_topology.read(drawn_frame(P), uv)
+    assert t.knots == 1 and t.agreed and t.crossings >= 3 and t.ambiguous == 0
+    (box,) = t.knot_boxes
+    _, ((i0, i1),) = topology.knotted_cable(("overhand",), sizes=[0.13], length=1.6)
+    body = uv[i0: i1 + 1]  # the knot's module, its loops with some lead-in either side
+    bx0, by0, bx1, by1 = body[:, 0].min(), body[:, 1].min(), body[:, 0].max(), body[:, 1].max()
+    assert bx0 - 10 <= box[0] and by0 - 10 <= box[1] and box[2] <= bx1 + 10 and box[3] <= by1 + 10
+    assert (box[2] - box[0]) * (box[3] - box[1]) >= 0.5 * (bx1 - bx0) * (by1 - by0)
+
+
+def test_the_same_picture_with_other_crossings_is_no_knot():
+    # only the depth tells the two apart: the count follows the over/under it reads
+    Q = same_picture_no_knot(loose_overhand())
+    assert topology.count_knots(Q).count == 0
+    t = traced_topology.read(drawn_frame(Q), to_px(Q))
+    assert t.knots == 0 and t.crossings >= 3 and t.knot_boxes == []
+
+
+def test_a_path_without_crossings_is_no_knot():
+    P = np.column_stack([np.linspace(-0.3, 0.3, 50), 0.05 * np.sin(np.linspace(0, 3, 50)), np.full(50, 0.0035)])
+    t = traced_topology.read(drawn_frame(P), to_px(P))
+    assert (t.knots, t.crossings) == (0, 0)
