@@ -1,6 +1,6 @@
 """How sure is DONE? The verification views of recorded rollouts against the world's truth.
 
-    python bench/verify_views.py DIR/recordings/*.mcap [--json]
+    python bench/verify_views.py DIR/recordings/*.mcap [--json] [--traced-topology]
 
 For every incremental Reidemeister move in the recordings (the policy's verification), the
 highest calibrated knot score of each view, their combination P(knot) = 1 - prod(1 - p_i),
@@ -8,6 +8,11 @@ and the ground-truth knot count at the time. Prints, for candidate `done_below` 
 often DONE would be said over a knotted cable (false termination) and how often it would be
 withheld from an untangled one. Tune on `sgtm bench --calibration` rollouts (training seeds),
 never on evaluation seeds.
+
+--traced-topology also runs the policy's second check on the last view of each verification
+(orchestrator/traced_topology.py, with the tracing service's code in process) and counts,
+at the policy's `done_below`, the false DONEs it withholds and the untangled cables it calls
+knotted.
 """
 from __future__ import annotations
 
@@ -26,8 +31,8 @@ from schemas import messages as m  # noqa: E402
 from schemas.messages import AnyMessage  # noqa: E402
 
 
-def verifications(path: str) -> list[dict]:
-    out, views, truth, active = [], [], None, False
+def verifications(path: str, topology_check: bool = False) -> list[dict]:
+    out, views, truth, active, frames, last = [], [], None, False, {}, None
     for r in Recording(path):
         p = keys.parse(r.key)
         if p is None:
@@ -35,23 +40,49 @@ def verifications(path: str) -> list[dict]:
         x = codec.decode(r.data, AnyMessage)
         if isinstance(x, m.GroundTruth):
             truth = x
+        elif isinstance(x, m.DetectRequest) and active and topology_check:
+            frames = {x.id: x.frame}  # only the latest view's frame is kept
         elif isinstance(x, m.PolicyDecision):
             if x.branch == "no-knot:incremental-reidemeister":
                 active, views = True, []
             elif active and x.branch.startswith("no-knot:"):
-                out.append({"views": views, "knots": truth.knots if truth else None, "branch": x.branch})
+                v = {"views": views, "knots": truth.knots if truth else None, "branch": x.branch}
+                if topology_check and last is not None and last.id in frames:
+                    v["traced_knots"] = traced_knots(frames[last.id], last)
+                out.append(v)
                 active = False
         elif active and isinstance(x, m.DetectResult):
             views.append(max((b.score for b in x.boxes if b.cls == "knot"), default=0.0))
+            last = x
     return out
+
+
+def traced_knots(frame: m.CameraFrame, det: m.DetectResult) -> int | None:
+    """The policy's traced-topology check on one view: knots counted, None when unread."""
+    from orchestrator import traced_topology
+    from orchestrator.policy import POLICIES, centre
+    from services.tracing.__main__ import metres_per_pixel
+    from services.tracing.tracer import Tracer
+
+    ends = sorted((b for b in det.boxes if b.cls == "endpoint"), key=lambda b: -b.score)[:2]
+    if len(ends) < 2:
+        return None
+    for a, b in ((ends[0], ends[1]), (ends[1], ends[0])):
+        t = Tracer().trace(frame.rgb.numpy(), centre(a.box), "knot", [tuple(b.box)], metres_per_pixel(frame))
+        path = traced_topology.whole_cable_path(frame, [q.points for q in t.paths], b.box,
+                                                POLICIES["sgtm2"].cable_length_m)
+        if path is not None:
+            return traced_topology.read(frame, path).knots
+    return None
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("files", nargs="+")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--traced-topology", action="store_true", help="also run the traced-topology check (slower)")
     a = ap.parse_args()
-    vs = [v for f in a.files for v in verifications(f) if len(v["views"]) > 1]
+    vs = [v for f in a.files for v in verifications(f, a.traced_topology) if len(v["views"]) > 1]
     for v in vs:
         v["p_knot"] = 1.0 - float(np.prod([1.0 - s for s in v["views"]]))
     knotted = [v for v in vs if v["knots"]]
@@ -61,13 +92,35 @@ def main() -> int:
         rows.append({"done_below": thr,
                      "false_done": sum(v["p_knot"] < thr for v in knotted), "knotted": len(knotted),
                      "withheld": sum(v["p_knot"] >= thr for v in clean), "untangled": len(clean)})
+    topo = None
+    if a.traced_topology:
+        from orchestrator.policy import POLICIES
+        thr = POLICIES["sgtm2"].done_below
+        would = [v for v in vs if v["p_knot"] < thr]
+        topo = {"done_below": thr,
+                "false_done": sum(1 for v in would if v["knots"]),
+                "false_done_withheld": sum(1 for v in would if v["knots"] and v.get("traced_knots")),
+                "untangled_done": sum(1 for v in would if v["knots"] == 0),
+                "untangled_called_knotted": sum(1 for v in would if v["knots"] == 0 and v.get("traced_knots")),
+                "read_knotted": sum(1 for v in knotted if v.get("traced_knots") is not None),
+                "found_knotted": sum(1 for v in knotted if v.get("traced_knots")),
+                "read_untangled": sum(1 for v in clean if v.get("traced_knots") is not None),
+                "found_untangled": sum(1 for v in clean if v.get("traced_knots"))}
     if a.json:
-        print(json.dumps({"verifications": vs, "table": rows}))
+        print(json.dumps({"verifications": vs, "table": rows, "traced_topology": topo}))
         return 0
     print(f"{len(vs)} verifications: {len(knotted)} over a knotted cable, {len(clean)} over an untangled one")
     print("| done_below | DONE over knots (false termination) | DONE withheld from untangled |\n|---|---|---|")
     for r in rows:
         print(f"| {r['done_below']} | {r['false_done']}/{r['knotted']} | {r['withheld']}/{r['untangled']} |")
+    if topo:
+        t = topo
+        print(f"\ntraced topology on the last view of each verification (done_below {t['done_below']}):")
+        print("| | knotted cable | untangled cable |\n|---|---|---|")
+        print(f"| DONE by the views, withheld by the check | {t['false_done_withheld']}/{t['false_done']} | "
+              f"{t['untangled_called_knotted']}/{t['untangled_done']} |")
+        print(f"| whole-cable trace read, all verifications | {t['read_knotted']}/{len(knotted)} | {t['read_untangled']}/{len(clean)} |")
+        print(f"| read as knotted | {t['found_knotted']}/{len(knotted)} | {t['found_untangled']}/{len(clean)} |")
     return 0
 
 
