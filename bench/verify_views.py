@@ -58,22 +58,23 @@ def verifications(path: str, topology_check: bool = False) -> list[dict]:
 
 
 def traced_knots(frame: m.CameraFrame, det: m.DetectResult) -> int | None:
-    """The policy's traced-topology check on one view: knots counted, None when unread."""
+    """The policy's traced-topology check on one view, the tracer in process: knots counted,
+    None when no whole-cable trace was read."""
     from orchestrator import traced_topology
-    from orchestrator.policy import POLICIES, centre
+    from orchestrator.policy import POLICIES
     from services.tracing.__main__ import metres_per_pixel
     from services.tracing.tracer import Tracer
 
     ends = sorted((b for b in det.boxes if b.cls == "endpoint"), key=lambda b: -b.score)[:2]
     if len(ends) < 2:
         return None
-    for a, b in ((ends[0], ends[1]), (ends[1], ends[0])):
-        t = Tracer().trace(frame.rgb.numpy(), centre(a.box), "knot", [tuple(b.box)], metres_per_pixel(frame))
-        path = traced_topology.whole_cable_path(frame, [q.points for q in t.paths], b.box,
-                                                POLICIES["sgtm2"].cable_length_m)
-        if path is not None:
-            return traced_topology.read(frame, path).knots
-    return None
+    rgb, mpp = frame.rgb.numpy(), metres_per_pixel(frame)
+
+    def trace(start, target_box):
+        return [p.points for p in Tracer().trace(rgb, start, "knot", [tuple(target_box)], mpp).paths]
+
+    t = traced_topology.between_endpoints(frame, [e.box for e in ends], trace, POLICIES["sgtm2"].cable_length_m)
+    return None if t is None else t.knots
 
 
 def main() -> int:

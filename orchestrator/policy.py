@@ -269,18 +269,16 @@ class Policy:
         return out
 
     def _traced_topology(self, frame, det) -> traced_topology.TracedTopology | None:
-        """The knots of the cable traced from one endpoint to the other (the other way round
-        if the first trace has no path of the cable's whole length); None without such a path
-        between the two most likely endpoints."""
+        """The knots of the cable traced between the two most likely endpoints; None without
+        two, or without a trace of the cable's whole length between them."""
         ends = sorted((b for b in det.boxes if b.cls == "endpoint"), key=lambda b: -b.score)[:2]
         if len(ends) < 2:
             return None
-        for a, b in ((ends[0], ends[1]), (ends[1], ends[0])):
-            t = self.cell.trace(frame, centre(a.box), "knot", [b])
-            path = traced_topology.whole_cable_path(frame, t.paths, b.box, self.cfg.cable_length_m)
-            if path is not None:
-                return traced_topology.read(frame, path)
-        return None
+
+        def trace(start, target_box):
+            return self.cell.trace(frame, start, "knot", [m.Box(cls="endpoint", box=target_box, score=1.0)]).paths
+
+        return traced_topology.between_endpoints(frame, [e.box for e in ends], trace, self.cfg.cable_length_m)
 
     # --- exposure -----------------------------------------------------------------------------
 

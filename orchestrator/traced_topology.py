@@ -22,6 +22,7 @@ nothing and DONE stands on the detector's views alone.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -137,3 +138,15 @@ def read(frame, path_px) -> TracedTopology:
             boxes.append((float(a[:, 0].min() - pad), float(a[:, 1].min() - pad),
                           float(a[:, 0].max() + pad), float(a[:, 1].max() + pad)))
     return TracedTopology(kc.count, kc.agreed, len(cr), ambiguous, q, boxes)
+
+
+def between_endpoints(frame, ends, trace: Callable, cable_length_m: float) -> TracedTopology | None:
+    """The knots of the cable traced from endpoint box `ends[0]` to `ends[1]`, or the other
+    way round if that trace has no path of the cable's whole length; None without one.
+    `trace(start_uv, target_box)` returns the tracer's final paths (knot mode)."""
+    for a, b in ((ends[0], ends[1]), (ends[1], ends[0])):
+        start = ((a[0] + a[2]) / 2, (a[1] + a[3]) / 2)
+        path = whole_cable_path(frame, trace(start, b), b, cable_length_m)
+        if path is not None:
+            return read(frame, path)
+    return None
