@@ -71,7 +71,7 @@ def traced_knots(frame: m.CameraFrame, det: m.DetectResult) -> int | None:
     rgb, mpp = frame.rgb.numpy(), metres_per_pixel(frame)
 
     def trace(start, target_box):
-        return [p.points for p in Tracer().trace(rgb, start, "knot", [tuple(target_box)], mpp).paths]
+        return [p.points for p in Tracer().trace(rgb, start, "cable", [tuple(target_box)], mpp).paths]
 
     t = traced_topology.between_endpoints(frame, [e.box for e in ends], trace, POLICIES["sgtm2"].cable_length_m)
     return None if t is None else t.knots

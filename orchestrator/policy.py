@@ -276,7 +276,7 @@ class Policy:
             return None
 
         def trace(start, target_box):
-            return self.cell.trace(frame, start, "knot", [m.Box(cls="endpoint", box=target_box, score=1.0)]).paths
+            return self.cell.trace(frame, start, "cable", [m.Box(cls="endpoint", box=target_box, score=1.0)]).paths
 
         return traced_topology.between_endpoints(frame, [e.box for e in ends], trace, self.cfg.cable_length_m)
 

@@ -141,12 +141,16 @@ def read(frame, path_px) -> TracedTopology:
 
 
 def between_endpoints(frame, ends, trace: Callable, cable_length_m: float) -> TracedTopology | None:
-    """The knots of the cable traced from endpoint box `ends[0]` to `ends[1]`, or the other
-    way round if that trace has no path of the cable's whole length; None without one.
-    `trace(start_uv, target_box)` returns the tracer's final paths (knot mode)."""
+    """The knots of the cable traced between endpoint boxes `ends[0]` and `ends[1]`, both
+    ways round: each way's path of the cable's whole length is read, and the cable counts as
+    knotted only if every reading says so (a path that jumped between strands is another
+    curve's diagram, and reads an untangled cable as knotted more easily than the reverse).
+    None without any such path. `trace(start_uv, target_box)` returns the tracer's final
+    paths (cable mode)."""
+    reads = []
     for a, b in ((ends[0], ends[1]), (ends[1], ends[0])):
         start = ((a[0] + a[2]) / 2, (a[1] + a[3]) / 2)
         path = whole_cable_path(frame, trace(start, b), b, cable_length_m)
         if path is not None:
-            return read(frame, path)
-    return None
+            reads.append(read(frame, path))
+    return min(reads, key=lambda t: t.knots) if reads else None

@@ -111,8 +111,8 @@ class TraceRequest(Message, kw_only=True, tag="TraceRequest/1"):
     id: str
     frame: CameraFrame
     start: Pixel
-    mode: Literal["knot", "endpoint"]
-    targets: list[Box] = []  # knot mode: stop on entering one of these
+    mode: Literal["knot", "endpoint", "cable"]
+    targets: list[Box] = []  # knot and cable mode: stop on entering one of these
 
 
 class TraceResult(Message, kw_only=True, tag="TraceResult/1"):

@@ -249,14 +249,15 @@ def test_a_knot_only_the_traced_topology_sees_withholds_done_and_is_acted_on():
     ends = [m.Box(cls="endpoint", box=(u - 8, v - 8, u + 8, v + 8), score=0.999) for u, v in (uv[0], uv[-1])]
     end_to_end = m.TraceResult(id="", status="TRACE_CERTAIN", paths=[[tuple(map(float, p)) for p in uv]], best=0,
                                end_box=(0, 0, 1, 1), target=0, length_m=1.5)
+    back = replace(end_to_end, paths=[end_to_end.paths[0][::-1]])  # traced from the other end
     # the detector sees the endpoints and no knot, in every view; this cable lies 1.5 m long
     cfg = dataclasses.replace(POLICIES["sgtm2"], cable_length_m=1.5)
-    cell = ScriptedCell(drawn_frame(P), [ends, [], [], [], ends], traces=[end_to_end])
+    cell = ScriptedCell(drawn_frame(P), [ends, [], [], [], ends], traces=[end_to_end, back])
     pol = Policy(cell, cfg, seed=1_000_000)
     out = pol.step(0)
     assert not out.done and out.decision.branch == "no-knot:incremental-reidemeister:knot-traced"
     assert "traced topology: 1 knot(s)" in out.decision.uncertainty.observation
-    assert cell.trace_modes[-1] == "knot"  # from one endpoint to the other
+    assert cell.trace_modes[-2:] == ["cable", "cable"]  # from either endpoint to the other
     # next step: still no knot detected; the traced knot is traced to and acted on
     cell.detections = [ends]
     cell.traces = [trace(), trace()]

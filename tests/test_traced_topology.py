@@ -74,3 +74,41 @@ def test_a_path_without_crossings_is_no_knot():
     P = np.column_stack([np.linspace(-0.3, 0.3, 50), 0.05 * np.sin(np.linspace(0, 3, 50)), np.full(50, 0.0035)])
     t = traced_topology.read(drawn_frame(P), to_px(P))
     assert (t.knots, t.crossings) == (0, 0)
+
+
+def test_both_ways_round_must_read_a_knot():
+    P = loose_overhand()
+    frame, uv = drawn_frame(P), to_px(P)
+    length = traced_topology.path_length_m(frame, uv)
+    a, b = uv[0], uv[-1]
+    ends = [(a[0] - 8, a[1] - 8, a[0] + 8, a[1] + 8), (b[0] - 8, b[1] - 8, b[0] + 8, b[1] + 8)]
+    # a path of the same length that crosses nothing: out to an apex beside the cable and back
+    mid, d = (a + b) / 2, np.linalg.norm(b - a)
+    half_px = length / (Z / F) / 2
+    apex = mid + np.array([0.0, 1.0]) * np.sqrt(half_px**2 - (d / 2) ** 2)
+    detour = [tuple(b), tuple(apex), tuple(a)]
+    through = [tuple(p) for p in uv]
+
+    def trace(paths_by_start):
+        return lambda start, box: [paths_by_start[int(start[0] > (a[0] + b[0]) / 2)]]
+
+    t = traced_topology.between_endpoints(frame, ends, trace([through, through[::-1]]), length)
+    assert t is not None and t.knots == 1
+    t = traced_topology.between_endpoints(frame, ends, trace([through, detour]), length)
+    assert t is not None and t.knots == 0
+    # a path far from the cable's length is no reading at all
+    assert traced_topology.between_endpoints(frame, ends, trace([through, through[::-1]]), 1.5 * length) is None
+
+
+def test_the_tracer_in_cable_mode_runs_the_whole_loose_knot():
+    from services.tracing.tracer import Tracer
+
+    P = loose_overhand()
+    frame, uv = drawn_frame(P), to_px(P)
+    length = traced_topology.path_length_m(frame, uv)
+    end = (uv[-1][0] - 8, uv[-1][1] - 8, uv[-1][0] + 8, uv[-1][1] + 8)
+    out = Tracer().trace(frame.rgb.numpy(), tuple(uv[0]), "cable", [end], Z / F)
+    path = traced_topology.whole_cable_path(frame, [p.points for p in out.paths], end, length)
+    assert path is not None
+    t = traced_topology.read(frame, path)
+    assert t.knots == 1

@@ -7,6 +7,11 @@ cable ends (a dead end). A box is fitted to the end points of all final paths: w
 (knot mode) or 12 px (endpoint mode) in frames of the paper's 1032 px width (scaled with the
 frame's width) gives TRACE_UNCERTAIN; otherwise TRACE_CERTAIN with the best path.
 
+Cable mode is knot mode for a whole-cable trace, from one endpoint into the other's box (the
+policy's check on DONE, orchestrator/traced_topology.py): each path branches more, and final
+paths that end together are all kept, since only their lengths tell a path that went round
+every loop from one that cut across.
+
 The cable is segmented by brightness (the paper's assumption: it can be told from the
 background by colour thresholding). Work is bounded: at most `max_steps` expansions of at most
 `beam` paths.
@@ -30,6 +35,7 @@ class TracerConfig:
     n_turns: int = 9  # candidate directions spread over [-max_turn, +max_turn]
     beam: int = 12  # paths kept per step
     children: int = 3  # successors of one path that compete for the beam
+    cable_children: int = 4  # ... in cable mode, which must get through loosened knots
     merge_px: float = 3.0  # paths whose heads meet with the same heading are one hypothesis
     knot_box_px: float = 24.0  # end-box size above which a knot trace is uncertain (1032 px)
     endpoint_box_px: float = 12.0  # ... an endpoint-grasp trace (1032 px)
@@ -127,6 +133,8 @@ class Tracer:
                                reason=f"no cable pixel within {cfg.snap_px * scale:.1f} px of the start {start}", mask=mask)
 
         limit_m = cfg.endpoint_length_m if mode == "endpoint" else cfg.max_length_m
+        targeted = mode in ("knot", "cable")
+        children = cfg.cable_children if mode == "cable" else cfg.children
         turns = np.radians(np.linspace(-cfg.max_turn_deg, cfg.max_turn_deg, cfg.n_turns))
 
         # first step: any direction with cable one step out
@@ -159,11 +167,11 @@ class Tracer:
                 centre = dist[np.round(cand[:, 1]).astype(int).clip(0, h - 1), np.round(cand[:, 0]).astype(int).clip(0, w - 1)]
                 gain = -cfg.turn_weight * turns**2 + cfg.center_weight * np.minimum(centre, 2.0)
                 # the best few children of each path go on to the beam selection
-                for k in sorted(np.nonzero(ok)[0], key=lambda k: -gain[k])[: cfg.children]:
+                for k in sorted(np.nonzero(ok)[0], key=lambda k: -gain[k])[:children]:
                     p = (float(cand[k, 0]), float(cand[k, 1]))
                     np_ = Path(np.vstack([path.pts, cand[k]]), float(angs[k]), score=path.score + float(gain[k]),
                                length_px=path.length_px + step, length_m=path.length_m + step * m_per_px(*p))
-                    hit = next((i for i, b in enumerate(targets) if _in_box(p, b)), -1) if mode == "knot" else -1
+                    hit = next((i for i, b in enumerate(targets) if _in_box(p, b)), -1) if targeted else -1
                     if hit >= 0:
                         np_.done, np_.target = "target", hit
                         finals.append(np_)
@@ -182,15 +190,16 @@ class Tracer:
             return TraceOutput("TRACE_UNCERTAIN", [], -1, (s[0], s[1], s[0], s[1]),
                                reason="the cable ends right at the start", steps=steps, mask=mask)
         # in knot mode a path reaching a target is worth more than one that ran out
-        finals.sort(key=lambda p: (p.done != "target" if mode == "knot" else False, -p.score / max(1, len(p.pts))))
-        finals = self._merge(finals, cfg.merge_px * scale)
+        finals.sort(key=lambda p: (p.done != "target" if targeted else False, -p.score / max(1, len(p.pts))))
+        if mode != "cable":  # cable mode keeps every route to the end: their lengths tell them apart
+            finals = self._merge(finals, cfg.merge_px * scale)
         end_box = _box_of([tuple(p.pts[-1]) for p in finals])
-        limit_px = (cfg.knot_box_px if mode == "knot" else cfg.endpoint_box_px) * scale
+        limit_px = (cfg.endpoint_box_px if mode == "endpoint" else cfg.knot_box_px) * scale
         wide = max(end_box[2] - end_box[0], end_box[3] - end_box[1]) > limit_px
         best = finals[0]
-        status = "TRACE_UNCERTAIN" if wide or (mode == "knot" and best.done != "target") else "TRACE_CERTAIN"
+        status = "TRACE_UNCERTAIN" if wide or (targeted and best.done != "target") else "TRACE_CERTAIN"
         reason = ""
-        if mode == "knot" and best.done != "target":
+        if targeted and best.done != "target":
             reason = "no path reached a target box"
         elif wide:
             reason = f"final paths end {end_box[2] - end_box[0]:.0f} x {end_box[3] - end_box[1]:.0f} px apart (limit {limit_px:.0f})"
