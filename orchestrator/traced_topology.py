@@ -14,9 +14,16 @@ sampled along each pass a little beyond the other strand's width, where it is no
 
 The count is only as good as the trace: a path that jumps between strands where they meet
 at a shallow angle skips a loop and is the diagram of a different curve. The cable's length
-tells: of the tracer's final paths, only one that reaches the other endpoint after the
-cable's whole length (within `LENGTH_TOLERANCE`) is read. Without one, the check says
-nothing and DONE stands on the detector's views alone.
+tells: of the tracer's final paths (cable mode), only one that reaches the other endpoint
+after the cable's whole length (within `LENGTH_TOLERANCE`) is read, and the cable is traced
+both ways round. Without such a path the check says nothing and DONE stands on the
+detector's views alone.
+
+Measured on the last verification views of 22 calibration rollouts (`sgtm bench
+--calibration`, training seeds 900000-900004 and 900010-900013; `python bench/verify_views.py
+DIR/recordings/*.mcap --traced-topology`, which runs this check on them): of 5 false
+DONEs it withheld 4, of 15 right DONEs none; a whole-cable trace was read in 42 of 80 views
+of a knotted cable (37 read as knotted) and 12 of 18 of an untangled one (none knotted).
 """
 
 from __future__ import annotations
