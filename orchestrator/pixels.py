@@ -18,7 +18,8 @@ from services.robot import reachable, reachable_any
 CABLE_RADIUS_M = 0.0035  # the cable's nominal radius (its datasheet, as the policy would know it)
 
 
-def _rays(frame: m.CameraFrame, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+def to_world(frame: m.CameraFrame, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """World points (..., 3) of pixels (u, v) at camera depths z."""
     K = frame.intrinsics
     pc = np.stack([(u - K.cx) / K.fx * z, (v - K.cy) / K.fy * z, z, np.ones_like(z)], -1)
     return (pc @ np.asarray(frame.camera_pose, float).T)[..., :3]
@@ -38,7 +39,7 @@ def deproject(frame: m.CameraFrame, uv) -> np.ndarray:
     patch = d[max(0, v - 2): v + 3, max(0, u - 2): u + 3]
     valid = np.sort(patch[patch > 0])
     z = float(np.median(valid[:5])) if len(valid) else table_depth(frame)
-    return _rays(frame, np.array([float(uv[0])]), np.array([float(uv[1])]), np.array([z]))[0]
+    return to_world(frame, np.array([float(uv[0])]), np.array([float(uv[1])]), np.array([z]))[0]
 
 
 def snap_to_cable(frame: m.CameraFrame, uv, radius_px: float) -> tuple[float, float]:
@@ -91,7 +92,7 @@ def cable_world_points(frame: m.CameraFrame, stride: int = 2) -> tuple[np.ndarra
     d = frame.depth.numpy()
     z = d[vs, us]
     z = np.where(z > 0, z, table_depth(frame))
-    return np.stack([us, vs], -1).astype(float), _rays(frame, us.astype(float), vs.astype(float), z)
+    return np.stack([us, vs], -1).astype(float), to_world(frame, us.astype(float), vs.astype(float), z)
 
 
 def boundary_points(frame: m.CameraFrame, band_m: float = 0.04) -> tuple[np.ndarray, np.ndarray]:

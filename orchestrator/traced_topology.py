@@ -87,7 +87,7 @@ def _pass_height(frame, q: np.ndarray, L: np.ndarray, s: float, mask: np.ndarray
         return float("nan")
     u, v = u[on], v[on]
     d = frame.depth.numpy()[v, u].astype(np.float64)
-    return float(np.median(pixels._rays(frame, u.astype(float), v.astype(float), d)[:, 2]))
+    return float(np.median(pixels.to_world(frame, u.astype(float), v.astype(float), d)[:, 2]))
 
 
 def path_length_m(frame, path_px) -> float:
