@@ -6,7 +6,9 @@ its waypoints, DONE only if no view shows one; knots visible: trace from the vis
 endpoint(s) to the nearest knot; no certain trace: Reidemeister move (two endpoints) or
 exposure (one); a certain trace: cage-pinch points; NETWORK_CERTAIN: cage-pinch dilation, the
 arms pulled apart at least the traced cable length from the endpoint to the knot; else a
-partial cage-pinch dilation. Only the knot nearest an endpoint is acted on.
+partial cage-pinch dilation. Only the knot nearest an endpoint is acted on. SGTM 2.0 also
+traces the laid-out cable end to end before DONE (orchestrator/traced_topology.py): a knot
+the views missed but the traced diagram holds withholds DONE, and the next step acts on it.
 
 The policy sees only what its `Cell` gives it: frames, perception replies and primitive
 results. It never reads the world's ground truth.

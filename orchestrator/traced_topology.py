@@ -3,11 +3,11 @@
 The detector is trained on compact knots. A cage-pinch dilation that does not untie a knot
 loosens it to 20-40 cm of loops, which the detector then scores like plain cable (best
 scores 0.0-0.3 in the verification views of the 11 false DONEs of a 36-rollout benchmark
-before this check). Such a knot
-still shows as crossings. So before DONE the policy traces the cable from one endpoint to
-the other (the tracing service, cable mode, the other endpoint's box as the target), reads
-which strand is on top at each crossing of the traced path from the depth, and counts the
-knots of that diagram (services/topology.py, the invariant the world's ground truth uses).
+before this check). Such a knot still shows as crossings. So before DONE the policy traces
+the cable from one endpoint to the other (the tracing service, cable mode, the other
+endpoint's box as the target), reads which strand is on top at each crossing of the traced
+path from the depth, and counts the knots of that diagram (services/topology.py, the
+invariant the world's ground truth uses).
 
 Over or under: beside a crossing the upper strand rests on the lower one, so along the
 upper pass the cable is a few millimetres higher than along the lower pass. The heights are

@@ -1,9 +1,9 @@
 """`python -m services.tracing`: the analytic cable tracer as a service.
 
 A TraceRequest names a frame, a start pixel, the mode (knot | endpoint | cable) and, in knot
-and cable mode, the target boxes. The reply holds TRACE_CERTAIN / TRACE_UNCERTAIN (or TRACE_OFF_CABLE when
-the start is not on the cable), every final candidate path and the end-point box. Pixel
-lengths become metres through the frame's depth and focal length.
+and cable mode, the target boxes. The reply holds TRACE_CERTAIN / TRACE_UNCERTAIN (or
+TRACE_OFF_CABLE when the start is not on the cable), every final candidate path and the
+end-point box. Pixel lengths become metres through the frame's depth and focal length.
 """
 
 from __future__ import annotations
