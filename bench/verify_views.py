@@ -62,13 +62,12 @@ def traced_knots(frame: m.CameraFrame, det: m.DetectResult) -> int | None:
     None when no whole-cable trace was read."""
     from orchestrator import traced_topology
     from orchestrator.policy import POLICIES
-    from services.tracing.__main__ import metres_per_pixel
-    from services.tracing.tracer import Tracer
+    from services.tracing.tracer import Tracer, metres_per_pixel
 
     ends = sorted((b for b in det.boxes if b.cls == "endpoint"), key=lambda b: -b.score)[:2]
     if len(ends) < 2:
         return None
-    rgb, mpp = frame.rgb.numpy(), metres_per_pixel(frame)
+    rgb, mpp = frame.rgb.numpy(), metres_per_pixel(frame.depth.numpy(), frame.intrinsics.fx)
 
     def trace(start, target_box):
         return [p.points for p in Tracer().trace(rgb, start, "cable", [tuple(target_box)], mpp).paths]

@@ -36,7 +36,7 @@ import numpy as np
 
 from orchestrator import pixels
 from services import topology
-from services.tracing.tracer import cable_mask
+from services.tracing.tracer import cable_mask, metres_per_pixel
 
 STEP_PX = 1.5  # the traced path is resampled this finely (px at 640 px width)
 SIDE_PX = (2.5, 6.0)  # heights are sampled this far along a pass, either side of a crossing
@@ -54,7 +54,6 @@ class TracedTopology:
     agreed: bool  # every closure of the traced diagram gave the same count
     crossings: int
     ambiguous: int  # crossings whose passes differed in height by less than MIN_DZ_M
-    path: np.ndarray  # K x 2 pixels, the resampled trace
     knot_boxes: list[tuple[float, float, float, float]]  # each knot's pixel box, from the trace's start
 
     @property
@@ -91,28 +90,28 @@ def _pass_height(frame, q: np.ndarray, L: np.ndarray, s: float, mask: np.ndarray
     return float(np.median(pixels.to_world(frame, u.astype(float), v.astype(float), d)[:, 2]))
 
 
-def path_length_m(frame, path_px) -> float:
-    """Length along the cable of a pixel path: each step times the metres per pixel at its
-    depth (a pinhole over a nearly level table)."""
+def path_length_m(path_px, mpp: np.ndarray) -> float:
+    """Length along the cable of a pixel path, with `mpp` the tracer's metres-per-pixel map
+    (services/tracing/tracer.metres_per_pixel), read at the middle of each step."""
     p = np.asarray(path_px, float)
     if len(p) < 2:
         return 0.0
-    d = frame.depth.numpy()
-    h, w = d.shape
+    h, w = mpp.shape
     mid = np.rint((p[1:] + p[:-1]) / 2).astype(int)
-    z = d[np.clip(mid[:, 1], 0, h - 1), np.clip(mid[:, 0], 0, w - 1)].astype(np.float64)
-    return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1) * z / frame.intrinsics.fx))
+    at = mpp[np.clip(mid[:, 1], 0, h - 1), np.clip(mid[:, 0], 0, w - 1)].astype(np.float64)
+    return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1) * at))
 
 
 def whole_cable_path(frame, paths, target_box, cable_length_m: float) -> list | None:
     """Of a trace's final paths, the one that ends in `target_box` (the other endpoint's)
     with a length nearest the cable's, if within LENGTH_TOLERANCE of it; else None."""
     x0, y0, x1, y1 = target_box
+    mpp = metres_per_pixel(frame.depth.numpy(), frame.intrinsics.fx)
     best, best_err = None, LENGTH_TOLERANCE * cable_length_m
     for p in paths:
         if len(p) < 2 or not (x0 - 1 <= p[-1][0] <= x1 + 1 and y0 - 1 <= p[-1][1] <= y1 + 1):
             continue
-        err = abs(path_length_m(frame, p) - cable_length_m)
+        err = abs(path_length_m(p, mpp) - cable_length_m)
         if err <= best_err:
             best, best_err = p, err
     return best
@@ -145,7 +144,7 @@ def read(frame, path_px) -> TracedTopology:
             a = q[i0: i1 + 1]
             boxes.append((float(a[:, 0].min() - pad), float(a[:, 1].min() - pad),
                           float(a[:, 0].max() + pad), float(a[:, 1].max() + pad)))
-    return TracedTopology(kc.count, kc.agreed, len(cr), ambiguous, q, boxes)
+    return TracedTopology(kc.count, kc.agreed, len(cr), ambiguous, boxes)
 
 
 def between_endpoints(frame, ends, trace: Callable, cable_length_m: float) -> TracedTopology | None:

@@ -11,6 +11,7 @@ from orchestrator import traced_topology
 from schemas import Array
 from schemas import messages as m
 from services import topology
+from services.tracing.tracer import metres_per_pixel
 
 W, H, F, Z = 640, 480, 500.0, 1.2
 
@@ -79,7 +80,7 @@ def test_a_path_without_crossings_is_no_knot():
 def test_both_ways_round_must_read_a_knot():
     P = loose_overhand()
     frame, uv = drawn_frame(P), to_px(P)
-    length = traced_topology.path_length_m(frame, uv)
+    length = traced_topology.path_length_m(uv, metres_per_pixel(frame.depth.numpy(), F))
     a, b = uv[0], uv[-1]
     ends = [(a[0] - 8, a[1] - 8, a[0] + 8, a[1] + 8), (b[0] - 8, b[1] - 8, b[0] + 8, b[1] + 8)]
     # a path of the same length that crosses nothing: out to an apex beside the cable and back
@@ -105,7 +106,7 @@ def test_the_tracer_in_cable_mode_runs_the_whole_loose_knot():
 
     P = loose_overhand()
     frame, uv = drawn_frame(P), to_px(P)
-    length = traced_topology.path_length_m(frame, uv)
+    length = traced_topology.path_length_m(uv, metres_per_pixel(frame.depth.numpy(), F))
     end = (uv[-1][0] - 8, uv[-1][1] - 8, uv[-1][0] + 8, uv[-1][1] + 8)
     out = Tracer().trace(frame.rgb.numpy(), tuple(uv[0]), "cable", [end], Z / F)
     path = traced_topology.whole_cable_path(frame, [p.points for p in out.paths], end, length)

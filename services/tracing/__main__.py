@@ -10,23 +10,14 @@ from __future__ import annotations
 
 import sys
 
-import numpy as np
-
 from schemas import messages as m
 from services.bus import run_service
-from services.tracing.tracer import Tracer, TracerConfig
-
-
-def metres_per_pixel(frame: m.CameraFrame) -> np.ndarray:
-    depth = frame.depth.numpy()
-    valid = depth > 0
-    fill = float(np.median(depth[valid])) if valid.any() else 1.0
-    return np.where(valid, depth, fill).astype(np.float32) / float(frame.intrinsics.fx)
+from services.tracing.tracer import Tracer, TracerConfig, metres_per_pixel
 
 
 def trace(tracer: Tracer, req: m.TraceRequest) -> m.TraceResult:
-    rgb = req.frame.rgb.numpy()
-    out = tracer.trace(rgb, req.start, req.mode, [tuple(b.box) for b in req.targets], metres_per_pixel(req.frame))
+    rgb, mpp = req.frame.rgb.numpy(), metres_per_pixel(req.frame.depth.numpy(), req.frame.intrinsics.fx)
+    out = tracer.trace(rgb, req.start, req.mode, [tuple(b.box) for b in req.targets], mpp)
     paths = [[(round(float(u), 2), round(float(v), 2)) for u, v in p.pts] for p in out.paths]
     return m.TraceResult(id=req.id, status=out.status, paths=paths, best=out.best if paths else -1,
                          end_box=tuple(round(float(x), 2) for x in out.end_box), target=out.target,

@@ -75,6 +75,14 @@ class TraceOutput:
     mask: np.ndarray | None = field(default=None, repr=False)
 
 
+def metres_per_pixel(depth: np.ndarray, fx: float) -> np.ndarray:
+    """H x W metres per pixel on the cable from a depth map (pinhole: depth / fx); pixels
+    without depth take the median depth."""
+    valid = depth > 0
+    fill = float(np.median(depth[valid])) if valid.any() else 1.0
+    return np.where(valid, depth, fill).astype(np.float32) / float(fx)
+
+
 def cable_mask(rgb: np.ndarray) -> np.ndarray:
     """Bright cable on a dark table: a threshold halfway between the table and the cable."""
     gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
