@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from schemas import messages as m
@@ -16,6 +17,8 @@ from services.robot import reachable, reachable_any
 
 
 CABLE_RADIUS_M = 0.0035  # the cable's nominal radius (its datasheet, as the policy would know it)
+CABLE_MAX_HEIGHT_M = 0.06  # cable on the table lies no higher than a heap of a few strands
+MIN_CABLE_BLOB_PX = 10  # bright specks smaller than this are sensor noise, not cable
 
 
 def to_world(frame: m.CameraFrame, u: np.ndarray, v: np.ndarray, z: np.ndarray) -> np.ndarray:
@@ -85,34 +88,59 @@ def within_reach(points: np.ndarray) -> np.ndarray:
 
 
 def cable_world_points(frame: m.CameraFrame, stride: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """Pixels (K x 2, u v) of the cable, every `stride`-th, and their world points (K x 3)."""
+    """Pixels (K x 2, u v) of the cable, every `stride`-th, and their world points (K x 3):
+    bright pixels no higher above the table than a heap of cable, specks of noise left out."""
     mask = cable_mask(frame.rgb.numpy())
+    _, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    mask &= (stats[:, cv2.CC_STAT_AREA] >= MIN_CABLE_BLOB_PX)[lab]  # not specks of sensor noise
     vs, us = np.nonzero(mask[::stride, ::stride])
     us, vs = us * stride, vs * stride
     d = frame.depth.numpy()
     z = d[vs, us]
     z = np.where(z > 0, z, table_depth(frame))
-    return np.stack([us, vs], -1).astype(float), to_world(frame, us.astype(float), vs.astype(float), z)
+    px, W = np.stack([us, vs], -1).astype(float), to_world(frame, us.astype(float), vs.astype(float), z)
+    low = W[:, 2] < CABLE_MAX_HEIGHT_M  # bright things higher up are the grippers, not cable
+    return px[low], W[low]
+
+
+OFF_TABLE_DROP_M = 0.05  # a pixel whose world point lies this far below the table top is off it
+
+
+def off_table(frame: m.CameraFrame) -> np.ndarray:
+    """Pixels (h x w) whose depth puts them well below the table top: the floor beyond the
+    table's edge, or cable hanging over it."""
+    d = frame.depth.numpy().astype(float)
+    vs, us = np.mgrid[0: d.shape[0], 0: d.shape[1]]
+    z = to_world(frame, us.astype(float), vs.astype(float), d)[..., 2]
+    return (d > 0) & (z < -OFF_TABLE_DROP_M)
 
 
 def boundary_points(frame: m.CameraFrame, band_m: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
-    """Cable pixels within reach that lie within `band_m` of cable out of reach or of the
-    image border: where the cable leaves the reachable workspace, in the image."""
+    """Cable pixels within reach that lie within `band_m` of where the cable leaves the
+    reachable workspace in the image: cable out of reach, the image border, or the table's
+    edge (a strand that slid over it hangs out of view, below the table top)."""
     px, W = cable_world_points(frame)
     if len(px) == 0:
         return px, W
-    inside = within_reach(W)
     h, w = frame.depth.shape
+    on_table = W[:, 2] > -OFF_TABLE_DROP_M
+    inside = within_reach(W) & on_table
     border = (px[:, 0] < 6) | (px[:, 1] < 6) | (px[:, 0] > w - 7) | (px[:, 1] > h - 7)
-    out = ~inside | border
-    if not out.any():
-        return px[:0], W[:0]
     cand = np.nonzero(inside & ~border)[0]
     if len(cand) == 0:
         return px[:0], W[:0]
-    far = W[out][:, :2]
-    near = np.array([np.min(np.linalg.norm(far - W[i, :2], axis=1)) for i in cand])
-    keep = cand[near <= band_m]
+    near = np.zeros(len(cand), bool)
+    out = ~inside | border
+    if out.any():
+        far = W[out][:, :2]
+        near |= np.array([np.min(np.linalg.norm(far - W[i, :2], axis=1)) for i in cand]) <= band_m
+    # the table's edge: image distance (at the table's scale) to the nearest off-table pixel
+    off = off_table(frame)
+    if off.any():
+        to_edge_px = cv2.distanceTransform((~off).astype(np.uint8), cv2.DIST_L2, 3)
+        uv = px[cand].astype(int)
+        near |= to_edge_px[uv[:, 1], uv[:, 0]] * table_depth(frame) / frame.intrinsics.fx <= band_m
+    keep = cand[near]
     return px[keep], W[keep]
 
 

@@ -291,23 +291,28 @@ class Policy:
         return self._act(branch, self._boundary_exposure(frame), detail, **unc)
 
     def _boundary_exposure(self, frame) -> m.Exposure | None:
-        """Pull a segment of cable that leaves the reachable workspace in the image, sampled
-        at random (seeded), toward the centre. With none in the image, the visible cable
-        farthest from the centre is pulled in instead."""
+        """Pull a segment of cable that leaves the reachable workspace in the image (out of
+        reach, at the image border or over the table's edge), sampled at random (seeded),
+        toward the centre. With none, all the cable is on the table and the ends are hidden in
+        it: pull a strand from its rim outward, away from its middle, to spread it."""
+        pull, rng = self.cfg.exposure_pull_m, self._rng()
         _, W = pixels.boundary_points(frame)
+        if len(W):
+            for g in W[rng.permutation(len(W))[:20]]:
+                plan = pixels.pull_toward_centre(g, WORKSPACE_CENTRE, pull)
+                if plan:
+                    return _exposure(g, plan)
+            return None
+        _, W = pixels.cable_world_points(frame)
+        W = W[pixels.within_reach(W)] if len(W) else W
         if len(W) == 0:
-            _, W = pixels.cable_world_points(frame)
-            if len(W):
-                W = W[pixels.within_reach(W)]
-            if len(W) == 0:
-                return None
-            dist = np.linalg.norm(W[:, :2] - WORKSPACE_CENTRE[:2], axis=1)
-            W = W[dist >= np.quantile(dist, 0.9)]
-        rng = self._rng()
-        order = rng.permutation(len(W))
-        for i in order[:20]:
-            g = W[i]
-            plan = pixels.pull_toward_centre(g, WORKSPACE_CENTRE, self.cfg.exposure_pull_m)
+            return None
+        middle = np.median(W[:, :2], axis=0)
+        dist = np.linalg.norm(W[:, :2] - middle, axis=1)
+        rim = W[dist >= np.quantile(dist, 0.9)]
+        for g in rim[rng.permutation(len(rim))[:20]]:
+            out = (g[:2] - middle) / max(float(np.linalg.norm(g[:2] - middle)), 1e-6)
+            plan = pixels.pull_toward_centre(g, np.array([*(g[:2] + pull * out), 0.0]), pull)
             if plan:
                 return _exposure(g, plan)
         return None

@@ -22,16 +22,26 @@ def world_to_px(x: float, y: float) -> tuple[float, float]:
     return (x * F / Z + W / 2, -y * F / Z + H / 2)
 
 
-def synthetic_frame(polyline_xy: list[tuple[float, float]]) -> m.CameraFrame:
-    """A 640x480 frame of a cable along `polyline_xy` (world metres) on the table (z = 0)."""
+def synthetic_frame(polyline_xy: list[tuple[float, float]], table_edge_y: float | None = None,
+                    gripper_xy: tuple[float, float] | None = None) -> m.CameraFrame:
+    """A 640x480 frame of a cable along `polyline_xy` (world metres) on the table (z = 0); with
+    `table_edge_y`, the table ends there and the floor lies 0.75 m below beyond it; with
+    `gripper_xy`, a white gripper 25 cm above the table there."""
     import cv2
 
     rgb = np.full((H, W, 3), 40, np.uint8)
+    depth = np.full((H, W), Z, np.float32)
+    if table_edge_y is not None:
+        v_edge = int(round(world_to_px(0.0, table_edge_y)[1]))
+        rgb[v_edge:], depth[v_edge:] = 20, Z + 0.75
     if polyline_xy:
         pts = np.array([world_to_px(x, y) for x, y in polyline_xy], np.int32)
         cv2.polylines(rgb, [pts], False, (235, 235, 235), 3)
+    if gripper_xy is not None:
+        u, v = map(int, world_to_px(*gripper_xy))
+        rgb[v - 10: v + 10, u - 6: u + 6], depth[v - 10: v + 10, u - 6: u + 6] = 240, Z - 0.25
     pose = np.array([[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, Z], [0, 0, 0, 1]], float)
-    return m.CameraFrame(seq=1, rgb=Array.of(rgb), depth=Array.of(np.full((H, W), Z, np.float32)),
+    return m.CameraFrame(seq=1, rgb=Array.of(rgb), depth=Array.of(depth),
                          intrinsics=m.Intrinsics(width=W, height=H, fx=F, fy=F, cx=W / 2, cy=H / 2),
                          camera_pose=pose.tolist())
 
@@ -108,6 +118,30 @@ def test_no_endpoint_exposes_cable_that_leaves_the_workspace():
     assert reachable(cmd.arm, g) and reachable(cmd.arm, t)
     assert g[0] < -0.3  # on the segment heading off the left edge
     assert np.linalg.norm(t[:2] - [0, 0.05]) < np.linalg.norm(g[:2] - [0, 0.05])  # pulled toward the centre
+
+
+def test_cable_over_the_table_edge_is_pulled_back_from_the_edge():
+    # the cable runs to the near edge of the table and hangs over it, out of view
+    # (its other end is farther from the centre, and so is a gripper)
+    cell = ScriptedCell(synthetic_frame([(-0.4, 0.3), (0.0, 0.1), (0.1, -0.36)], table_edge_y=-0.36,
+                                        gripper_xy=(0.3, -0.3)), [[]])
+    assert step(cell).decision.branch == "no-endpoint:exposure"
+    (cmd,) = cell.commands
+    g, t = np.array(cmd.grasp), np.array(cmd.target)
+    assert g[1] < -0.30 and abs(g[0] - 0.1) < 0.03  # where the cable goes over the edge, not the gripper
+    assert t[1] - g[1] > 0.2  # pulled back onto the table, toward the centre
+
+
+def test_cable_heaped_on_the_table_is_spread_from_its_rim():
+    # all the cable within reach, ends hidden in a heap: pull a strand outward, away from the heap
+    a = np.linspace(0, 4 * np.pi, 60)
+    heap = [(0.05 * np.cos(t), 0.05 + 0.05 * np.sin(t)) for t in a]
+    cell = ScriptedCell(synthetic_frame(heap, gripper_xy=(0.25, -0.3)), [[]])
+    assert step(cell).decision.branch == "no-endpoint:exposure"
+    (cmd,) = cell.commands
+    g, t = np.array(cmd.grasp), np.array(cmd.target)
+    assert abs(np.linalg.norm(g[:2] - [0, 0.05]) - 0.05) < 0.01  # on the heap's rim, not the gripper
+    assert np.linalg.norm(t[:2] - [0, 0.05]) > np.linalg.norm(g[:2] - [0, 0.05]) + 0.1  # outward
 
 
 def test_exposure_is_deterministic_per_seed_and_step():
