@@ -73,7 +73,7 @@ def run(args) -> int:
     from orchestrator.policy import POLICIES
     from orchestrator.rollout import report_json
     from orchestrator.run_cli import rollout
-    from orchestrator.stack import Stack, StackError
+    from orchestrator.stack import Stack, StackError, interrupt_on_sigterm
     from services.bus import Bus, BusError
 
     tiers = [int(t) for t in args.tiers.split(",") if t]
@@ -137,6 +137,7 @@ def run(args) -> int:
                     bar.update(1)
                     bar.set_postfix_str(f"T{tier} {policy} {seed}: {'verified' if r['done'] and r['untangled'] else r['failure_mode']}")
 
+    interrupt_on_sigterm()
     try:
         t0 = time.perf_counter()
         for j in range(n_cells):

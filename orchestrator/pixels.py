@@ -115,32 +115,40 @@ def off_table(frame: m.CameraFrame) -> np.ndarray:
     return (d > 0) & (z < -OFF_TABLE_DROP_M)
 
 
+def edge_points(frame: m.CameraFrame, band_m: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
+    """Cable pixels on the table and within reach that lie within `band_m` (in the image, at
+    the table's scale) of off-table pixels: where the cable goes over the table's edge and
+    hangs out of view."""
+    px, W = cable_world_points(frame)
+    off = off_table(frame)
+    if len(px) == 0 or not off.any():
+        return px[:0], W[:0]
+    cand = np.nonzero(within_reach(W) & (W[:, 2] > -OFF_TABLE_DROP_M))[0]
+    to_edge_px = cv2.distanceTransform((~off).astype(np.uint8), cv2.DIST_L2, 3)
+    uv = px[cand].astype(int)
+    keep = cand[to_edge_px[uv[:, 1], uv[:, 0]] * table_depth(frame) / frame.intrinsics.fx <= band_m]
+    return px[keep], W[keep]
+
+
 def boundary_points(frame: m.CameraFrame, band_m: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
-    """Cable pixels within reach that lie within `band_m` of where the cable leaves the
-    reachable workspace in the image: cable out of reach, the image border, or the table's
-    edge (a strand that slid over it hangs out of view, below the table top)."""
+    """Cable pixels within reach that lie within `band_m` of cable out of reach or of the
+    image border: where the cable leaves the reachable workspace, in the image. (Cable
+    hanging over the table's edge lies below the table top: it counts as out of reach.)"""
     px, W = cable_world_points(frame)
     if len(px) == 0:
         return px, W
+    inside = within_reach(W) & (W[:, 2] > -OFF_TABLE_DROP_M)
     h, w = frame.depth.shape
-    on_table = W[:, 2] > -OFF_TABLE_DROP_M
-    inside = within_reach(W) & on_table
     border = (px[:, 0] < 6) | (px[:, 1] < 6) | (px[:, 0] > w - 7) | (px[:, 1] > h - 7)
+    out = ~inside | border
+    if not out.any():
+        return px[:0], W[:0]
     cand = np.nonzero(inside & ~border)[0]
     if len(cand) == 0:
         return px[:0], W[:0]
-    near = np.zeros(len(cand), bool)
-    out = ~inside | border
-    if out.any():
-        far = W[out][:, :2]
-        near |= np.array([np.min(np.linalg.norm(far - W[i, :2], axis=1)) for i in cand]) <= band_m
-    # the table's edge: image distance (at the table's scale) to the nearest off-table pixel
-    off = off_table(frame)
-    if off.any():
-        to_edge_px = cv2.distanceTransform((~off).astype(np.uint8), cv2.DIST_L2, 3)
-        uv = px[cand].astype(int)
-        near |= to_edge_px[uv[:, 1], uv[:, 0]] * table_depth(frame) / frame.intrinsics.fx <= band_m
-    keep = cand[near]
+    far = W[out][:, :2]
+    near = np.array([np.min(np.linalg.norm(far - W[i, :2], axis=1)) for i in cand])
+    keep = cand[near <= band_m]
     return px[keep], W[keep]
 
 

@@ -28,6 +28,7 @@ from services.robot import MAX_SEPARATION, WORKSPACE_CENTRE, pairing_reaches, re
 
 TAIL_POINTS = 12  # trace points handed to the cage-pinch network (the segment entering the knot)
 SNAP_PX = 6.0  # grasp pixels move onto the nearest cable pixel this close (at 640 px width)
+SPREAD_RADIUS_M = 0.40  # a heap is spread outward no farther than this from the workspace centre
 KNOT_EXPOSE_CENTRE = np.array([0.0, -0.05, 0.0])  # where a knot out of reach is dragged: the bimanual middle
 
 
@@ -42,6 +43,7 @@ class PolicyConfig:
     separation_margin_m: float = 0.10  # pulled apart this much beyond the traced length
     min_separation_m: float = 0.25
     exposure_pull_m: float = 0.30
+    edge_pull_m: float = 0.60  # cable over the table's edge: hanging weight drags 0.3 m back
     reidemeister_lift_m: float = 0.35
     reidemeister_spread_m: float = 0.9
     # Termination needs recall where acting needs precision. SGTM 2.0 combines its views of
@@ -95,8 +97,12 @@ def _tag(cmd: m.Message) -> str:
 
 
 def _exposure(grasp: np.ndarray, plan: tuple[str, np.ndarray]) -> m.Exposure:
+    """An exposure grasping the cable seen at `grasp` (its top surface): at the centre line,
+    one radius down, and no lower than that above the table (where the cable bends over the
+    table's edge, its top lies below the table top)."""
     arm, target = plan
-    return m.Exposure(id="", grasp=tuple(map(float, grasp)), target=tuple(map(float, target)), arm=arm)
+    g = (float(grasp[0]), float(grasp[1]), max(float(grasp[2]) - pixels.CABLE_RADIUS_M, pixels.CABLE_RADIUS_M))
+    return m.Exposure(id="", grasp=g, target=tuple(map(float, target)), arm=arm)
 
 
 def snap_radius_px(frame: m.CameraFrame) -> float:
@@ -291,18 +297,26 @@ class Policy:
         return self._act(branch, self._boundary_exposure(frame), detail, **unc)
 
     def _boundary_exposure(self, frame) -> m.Exposure | None:
-        """Pull a segment of cable that leaves the reachable workspace in the image (out of
-        reach, at the image border or over the table's edge), sampled at random (seeded),
-        toward the centre. With none, all the cable is on the table and the ends are hidden in
-        it: pull a strand from its rim outward, away from its middle, to spread it."""
-        pull, rng = self.cfg.exposure_pull_m, self._rng()
-        _, W = pixels.boundary_points(frame)
-        if len(W):
+        """Pull a segment of cable that leaves the reachable workspace in the image, sampled
+        at random (seeded), toward the centre. Cable that went over the table's edge is
+        pulled first, and far (`edge_pull_m`, through the centre): the weight of what hangs
+        drags a shorter pull back over the edge once the gripper lets go. With nothing
+        leaving (or none an arm can pull), the ends are hidden in the cable on the table: pull
+        a strand from its rim outward, away from its middle, to spread it."""
+        rng = self._rng()
+        for points, pull, beyond in ((pixels.edge_points, self.cfg.edge_pull_m, True),
+                                     (pixels.boundary_points, self.cfg.exposure_pull_m, False)):
+            _, W = points(frame)
+            if len(W) == 0:
+                continue
             for g in W[rng.permutation(len(W))[:20]]:
-                plan = pixels.pull_toward_centre(g, WORKSPACE_CENTRE, pull)
+                towards = WORKSPACE_CENTRE
+                if beyond:  # a point `pull` away through the centre, so the pull is not cut short there
+                    d = WORKSPACE_CENTRE[:2] - g[:2]
+                    towards = np.array([*(g[:2] + pull * d / max(float(np.linalg.norm(d)), 1e-6)), 0.0])
+                plan = pixels.pull_toward_centre(g, towards, pull)
                 if plan:
                     return _exposure(g, plan)
-            return None
         _, W = pixels.cable_world_points(frame)
         W = W[pixels.within_reach(W)] if len(W) else W
         if len(W) == 0:
@@ -312,7 +326,14 @@ class Policy:
         rim = W[dist >= np.quantile(dist, 0.9)]
         for g in rim[rng.permutation(len(rim))[:20]]:
             out = (g[:2] - middle) / max(float(np.linalg.norm(g[:2] - middle)), 1e-6)
-            plan = pixels.pull_toward_centre(g, np.array([*(g[:2] + pull * out), 0.0]), pull)
+            for f in np.linspace(self.cfg.exposure_pull_m, 0.05, 6):  # outward, staying well on the table
+                t = g[:2] + f * out
+                if np.linalg.norm(t - WORKSPACE_CENTRE[:2]) <= SPREAD_RADIUS_M:
+                    plan = pixels.pull_toward_centre(g, np.array([*t, 0.0]), f)
+                    if plan:
+                        return _exposure(g, plan)
+        for g in rim[rng.permutation(len(rim))[:20]]:  # a rim out at the side: pull it in
+            plan = pixels.pull_toward_centre(g, WORKSPACE_CENTRE, self.cfg.exposure_pull_m)
             if plan:
                 return _exposure(g, plan)
         return None

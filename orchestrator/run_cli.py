@@ -82,7 +82,7 @@ def print_report(r: m.RolloutReport, out=sys.stdout) -> None:
 def run(args) -> int:
     from orchestrator.launcher import default_record_path
     from orchestrator.rollout import report_json
-    from orchestrator.stack import NEEDED, Stack, StackError, running, start_recorder
+    from orchestrator.stack import NEEDED, Stack, StackError, interrupt_on_sigterm, running, start_recorder
     from services.bus import Bus, BusError, bus_endpoints, default_cell
 
     if args.seed < 0:
@@ -97,6 +97,7 @@ def run(args) -> int:
     Path(record).parent.mkdir(parents=True, exist_ok=True)
     router, alive = running(endpoint, cell)
     stack = recorder = None
+    interrupt_on_sigterm()
     try:
         if router and set(NEEDED) <= alive:
             print(f"sgtm run: using the services running in cell {cell!r}; recording to {record}", file=sys.stderr)
@@ -124,7 +125,7 @@ def run(args) -> int:
         print(f"sgtm run: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
-        print("sgtm run: interrupted; stopping the services", file=sys.stderr)
+        print("sgtm run: interrupted; stopping the services it started", file=sys.stderr)
         return 130
     finally:
         if recorder is not None:

@@ -4,6 +4,7 @@ start compose.yaml's entries in the background (logs to a file) and stop them af
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -18,6 +19,16 @@ NEEDED = (*SERVICES, "orchestrator")
 
 class StackError(RuntimeError):
     pass
+
+
+def interrupt_on_sigterm() -> None:
+    """Make SIGTERM (a `kill`, a job scheduler's stop) interrupt this process as Ctrl-C does,
+    so that the services it started are stopped too rather than left running."""
+
+    def raise_interrupt(_signum, _frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, raise_interrupt)
 
 
 class Stack:

@@ -129,7 +129,7 @@ def test_cable_over_the_table_edge_is_pulled_back_from_the_edge():
     (cmd,) = cell.commands
     g, t = np.array(cmd.grasp), np.array(cmd.target)
     assert g[1] < -0.30 and abs(g[0] - 0.1) < 0.03  # where the cable goes over the edge, not the gripper
-    assert t[1] - g[1] > 0.2  # pulled back onto the table, toward the centre
+    assert t[1] - g[1] > 0.4  # pulled far back onto the table, toward the centre and beyond
 
 
 def test_cable_heaped_on_the_table_is_spread_from_its_rim():

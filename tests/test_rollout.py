@@ -155,3 +155,35 @@ def test_a_dead_service_ends_the_rollout_with_a_system_error(cell):
     r = done[0]
     assert r.state == "error" and r.failure_mode == "D"
     assert "detection" in r.detail
+
+
+def _processes_on(endpoint: str) -> list[int]:
+    """PIDs of this user's processes started on the bus `endpoint` (SGTM_BUS in their environment)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and f"SGTM_BUS={endpoint}".encode() in (d / "environ").read_bytes().split(b"\0"):
+                pids.append(int(d.name))
+        except OSError:
+            continue
+    return pids
+
+
+def test_sigterm_to_sgtm_run_stops_the_services_it_started(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    record = tmp_path / "r.mcap"
+    run = spawn([PY, "-m", "orchestrator.cli", "run", "--tier", "1", "--seed", str(SEED), "--bus", endpoint,
+                 "--record", str(record)], env={"MUJOCO_GL": "egl", "SGTM_TORCH_THREADS": "1"})
+    log = record.with_suffix(".log")
+    t0 = time.monotonic()
+    while not (log.exists() and "services alive" in log.read_text()) and time.monotonic() - t0 < 240:
+        assert run.poll() is None, stop(run)
+        time.sleep(0.2)
+    assert _processes_on(endpoint), "sgtm run started no services"
+    out = stop(run, signal.SIGTERM, timeout=120)
+    assert run.returncode == 130, out[-2000:]
+    assert "interrupted" in out
+    t0 = time.monotonic()
+    while _processes_on(endpoint) and time.monotonic() - t0 < 30:
+        time.sleep(0.2)
+    assert not _processes_on(endpoint), "services left running after SIGTERM"
