@@ -28,6 +28,7 @@ from services.robot import MAX_SEPARATION, WORKSPACE_CENTRE, pairing_reaches, re
 
 TAIL_POINTS = 12  # trace points handed to the cage-pinch network (the segment entering the knot)
 SNAP_PX = 6.0  # grasp pixels move onto the nearest cable pixel this close (at 640 px width)
+EDGE_TOUCH_M = 0.01  # cable this close to the table's edge, in the image, goes over it
 SPREAD_RADIUS_M = 0.40  # a heap is spread outward no farther than this from the workspace centre
 KNOT_EXPOSE_CENTRE = np.array([0.0, -0.05, 0.0])  # where a knot out of reach is dragged: the bimanual middle
 
@@ -58,6 +59,13 @@ class PolicyConfig:
     # diagram (orchestrator/traced_topology.py): loosened knots the detector misses
     traced_topology: bool = True
     cable_length_m: float = 2.7  # the cable's datasheet length: a whole-cable trace is this long
+    # a verification whose whole-cable trace found no path of the cable's length (the
+    # detector's views alone have missed loosened knots) is done again, up to this many times
+    # in a row, before the views alone may say DONE
+    unread_reverifications: int = 2
+    # before verifying, cable that went over the table's edge (a knot may hang there, out of
+    # view) is pulled back, up to this many times in a row
+    edge_pulls_before_verifying: int = 3
 
 
 POLICIES: dict[str, PolicyConfig] = {
@@ -66,7 +74,7 @@ POLICIES: dict[str, PolicyConfig] = {
     # network and no partial dilation, no intermediate views in the incremental Reidemeister move
     "sgtm2-u": PolicyConfig(name="sgtm2-u", reidemeister_on_trace_uncertainty=False, cagepinch_members=1,
                             partial_dilation=False, intermediate_views=False, view_floor=None,
-                            traced_topology=False),
+                            traced_topology=False, unread_reverifications=0, edge_pulls_before_verifying=0),
 }
 
 
@@ -115,6 +123,8 @@ class Policy:
         self.cell, self.cfg, self.seed = cell, config, seed
         self.doubt = False  # the last verification saw a knot below the operating threshold
         self.traced_boxes: list = []  # knots the last verification's traced topology found
+        self.unread = 0  # verifications in a row whose traced topology could not be read
+        self.edge_pulls = 0  # exposures in a row, before verifying, of cable over the table's edge
 
     # --- one step ---------------------------------------------------------------------------
 
@@ -233,7 +243,12 @@ class Policy:
 
     def _verify(self, frame, ends, seen) -> StepOutcome:
         """The incremental Reidemeister move: the cable is looked at between stages (SGTM 2.0)
-        and after the lay-out; DONE only if no view shows a knot."""
+        and after the lay-out; DONE only if no view shows a knot (and, for SGTM 2.0, the
+        traced topology reads none)."""
+        if self.edge_pulls < self.cfg.edge_pulls_before_verifying and len(pixels.edge_points(frame, EDGE_TOUCH_M)[1]):
+            self.edge_pulls += 1
+            return self._expose(frame, "no-knot:cable-over-edge:exposure", seen)
+        self.edge_pulls = 0
         g = self._endpoint_grasps(frame, ends)
         if g is None:
             return self._expose(frame, "no-knot:endpoint-out-of-reach:exposure", seen)
@@ -260,7 +275,7 @@ class Policy:
             p_knot = 1.0 - float(np.prod([1.0 - v for v in views]))
         scores = ", ".join(f"{v:.2f}" for v in views)
         if p_knot >= self.cfg.done_below:
-            self.doubt = True
+            self.doubt, self.unread = True, 0
             obs = f"P(knot) {p_knot:.2f} from {len(views)} view(s) (max knot scores {scores})"
             out.decision = self._decide("no-knot:incremental-reidemeister:knot-seen", "", obs, observation=obs)
             return out
@@ -269,9 +284,15 @@ class Policy:
             topo = self._traced_topology(*last)
             obs += f"; {topo.summary}" if topo else "; no whole-cable trace"
             if topo and topo.knots:
-                self.traced_boxes = topo.knot_boxes
+                self.traced_boxes, self.unread = topo.knot_boxes, 0
                 out.decision = self._decide("no-knot:incremental-reidemeister:knot-traced", "", obs, observation=obs)
                 return out
+            if topo is None and self.unread < self.cfg.unread_reverifications:
+                self.unread += 1
+                obs += f"; verifying again ({self.unread} of {self.cfg.unread_reverifications})"
+                out.decision = self._decide("no-knot:incremental-reidemeister:unread", "", obs, observation=obs)
+                return out
+        self.unread = 0
         out.decision = self._decide("no-knot:done", "", obs, observation=obs)
         out.done = True
         return out

@@ -56,6 +56,17 @@ OFF_LEFT = [(-0.75, 0.1), (-0.4, 0.05), (0.0, 0.0)]  # leaves the image and the 
 LEFT_END, RIGHT_END, KNOT = box_at(-0.3, 0.0, "endpoint"), box_at(0.3, 0.0, "endpoint"), box_at(0.0, 0.05, "knot", 20)
 
 
+CABLE_LENGTH = sum(float(np.hypot(b[0] - a[0], b[1] - a[1])) for a, b in zip(CABLE, CABLE[1:]))
+READ = dataclasses.replace(POLICIES["sgtm2"], cable_length_m=CABLE_LENGTH)  # CABLE is the whole cable
+
+
+def whole_cable_traces() -> list[m.TraceResult]:
+    """Cable-mode traces along all of CABLE, from the left end and from the right."""
+    pts = [world_to_px(*p) for a, b in zip(CABLE, CABLE[1:]) for p in np.linspace(a, b, 30)]
+    there = m.TraceResult(id="", status="TRACE_CERTAIN", paths=[pts], best=0, end_box=(0, 0, 1, 1), target=0)
+    return [there, replace(there, paths=[pts[::-1]])]
+
+
 def trace(status="TRACE_CERTAIN", target=0, length=0.35, end=(0.0, 0.05)) -> m.TraceResult:
     path = [world_to_px(-0.3, 0.0), world_to_px(*end)]
     return m.TraceResult(id="", status=status, paths=[path], best=0, end_box=(0, 0, 1, 1), target=target, length_m=length)
@@ -157,22 +168,59 @@ def test_one_endpoint_and_no_knot_exposes():
 
 
 def test_two_endpoints_no_knot_verifies_with_views_and_says_done():
-    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END]])
-    out = step(cell)
+    ends = [LEFT_END, RIGHT_END]
+    cell = ScriptedCell(synthetic_frame(CABLE), [ends, [], [], [], ends], traces=whole_cable_traces())
+    out = Policy(cell, READ, seed=1_000_000).step(0)
     assert out.done and out.decision.branch == "no-knot:done"
+    assert "traced topology: 0 knot(s)" in out.decision.uncertainty.observation
     stages = [c for c in cell.commands if isinstance(c, m.IncrementalReidemeisterStage)]
     assert [c.stage for c in stages] == [0, 1, 2, 3]
     assert stages[0].left_grasp[0] < 0 < stages[0].right_grasp[0]
     # a view after every stage (three on the way, one after the lay-out), every knot box asked for
     assert cell.detect_thresholds == [None, 0.02, 0.02, 0.02, 0.02]
-    assert cell.trace_modes == ["endpoint", "endpoint"]
+    # grasps 5 cm down from each end, then the laid-out cable traced from either end to the other
+    assert cell.trace_modes == ["endpoint", "endpoint", "cable", "cable"]
+
+
+def test_a_verification_without_a_whole_cable_trace_is_done_again_then_the_views_decide():
+    cell = ScriptedCell(synthetic_frame(CABLE), [])
+    pol = Policy(cell, POLICIES["sgtm2"], seed=1_000_000)
+    for k in range(3):  # the last view shows one endpoint: no whole-cable trace
+        cell.detections = [[LEFT_END, RIGHT_END], [], [], [], [LEFT_END]]
+        out = pol.step(k)
+        if k < 2:
+            assert not out.done and out.decision.branch == "no-knot:incremental-reidemeister:unread"
+            assert f"verifying again ({k + 1} of 2)" in out.decision.uncertainty.observation
+    assert out.done and "no whole-cable trace" in out.decision.uncertainty.observation
+    assert len([c for c in cell.commands if isinstance(c, m.IncrementalReidemeisterStage)]) == 12
+
+
+def test_cable_over_the_table_edge_is_pulled_back_before_verifying():
+    # two endpoints, no knot, but the cable's middle goes over the near edge of the table
+    over = [(-0.3, 0.0), (0.0, -0.36), (0.3, 0.0)]
+    frame = synthetic_frame(over, table_edge_y=-0.36)
+    cell = ScriptedCell(frame, [[LEFT_END, RIGHT_END]])
+    pol = Policy(cell, POLICIES["sgtm2"], seed=1_000_000)
+    out = pol.step(0)
+    assert out.decision.branch == "no-knot:cable-over-edge:exposure"
+    (cmd,) = cell.commands
+    assert isinstance(cmd, m.Exposure) and cmd.grasp[1] < -0.3 and cmd.target[1] > cmd.grasp[1] + 0.3
+    # the third pull in a row is the last: then the cable is verified as it lies
+    for k in (1, 2):
+        cell.detections = [[LEFT_END, RIGHT_END]]
+        assert pol.step(k).decision.branch == "no-knot:cable-over-edge:exposure"
+    cell.detections = [[LEFT_END, RIGHT_END]]
+    assert pol.step(3).decision.branch.startswith("no-knot:incremental-reidemeister")
+    # the ablation verifies at once, as the paper's policy does
+    cell = ScriptedCell(frame, [[LEFT_END, RIGHT_END]])
+    assert step(cell, "sgtm2-u").decision.branch == "no-knot:done"
 
 
 def test_views_combine_into_the_probability_of_a_knot():
     def verify(scores):
-        views = [[box_at(0.0, 0.05, "knot", 20, score=x)] if x else [] for x in scores]
-        cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END], *views])
-        return Policy(cell, POLICIES["sgtm2"], seed=1_000_000), cell
+        views = [[LEFT_END, RIGHT_END] + ([box_at(0.0, 0.05, "knot", 20, score=x)] if x else []) for x in scores]
+        cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END], *views], traces=whole_cable_traces())
+        return Policy(cell, READ, seed=1_000_000), cell
 
     pol, cell = verify([0.0, 0.3, 0.0, 0.0])  # P(knot) 0.3: sure enough
     assert pol.step(0).done
@@ -299,11 +347,17 @@ def test_a_knot_only_the_traced_topology_sees_withholds_done_and_is_acted_on():
     out = pol.step(1)
     assert out.decision.branch == "certain:cage-pinch"
     assert "1 from the traced topology" in out.decision.detail
-    # a trace that does not run the cable's whole length proves nothing: DONE stands
+    # a trace that does not run the cable's whole length proves nothing: the cable is verified
+    # again, and then the views stand
     short = replace(end_to_end, paths=[end_to_end.paths[0][:40] + end_to_end.paths[0][-3:]])
-    cell = ScriptedCell(drawn_frame(P), [ends, [], [], [], ends], traces=[short, short])
-    out = Policy(cell, cfg, seed=1_000_000).step(0)
+    cell = ScriptedCell(drawn_frame(P), [], traces=[short] * 6)
+    pol = Policy(cell, cfg, seed=1_000_000)
+    for k in range(3):
+        cell.detections = [ends, [], [], [], ends]
+        out = pol.step(k)
     assert out.done and "no whole-cable trace" in out.decision.uncertainty.observation
+    assert [d.branch for d in cell.decisions if d.branch.startswith("no-knot:incremental-reidemeister:")] == \
+        ["no-knot:incremental-reidemeister:unread"] * 2
     # and the ablation has no such check: the same views end in DONE
     cell = ScriptedCell(drawn_frame(P), [ends, ends], traces=[end_to_end])
     assert step(cell, "sgtm2-u").done

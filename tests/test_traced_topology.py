@@ -113,3 +113,24 @@ def test_the_tracer_in_cable_mode_runs_the_whole_loose_knot():
     assert path is not None
     t = traced_topology.read(frame, path)
     assert t.knots == 1
+
+
+def test_the_tracer_in_cable_mode_goes_on_past_the_other_end():
+    from services.tracing.tracer import Tracer
+
+    # the cable runs past its own far end (2.5 cm beside it), loops round, and comes back to it
+    th = np.radians(np.linspace(-90, 180, 90))
+    P = np.vstack([np.column_stack([np.linspace(-0.3, 0.1, 60), np.zeros(60)]),
+                   np.column_stack([0.1 + 0.15 * np.cos(th), 0.15 + 0.15 * np.sin(th)])[1:],
+                   np.column_stack([np.linspace(-0.05, -0.1, 20), np.linspace(0.15, 0.025, 20)])[1:]])
+    P = np.column_stack([P, np.full(len(P), 0.0035)])
+    frame, uv = drawn_frame(P), to_px(P)
+    mpp = metres_per_pixel(frame.depth.numpy(), F)
+    length = traced_topology.path_length_m(uv, mpp)
+    end = (uv[-1][0] - 12, uv[-1][1] - 12, uv[-1][0] + 12, uv[-1][1] + 12)
+    assert any(traced_topology.path_length_m(uv[:i], mpp) < 0.5 * length and end[0] <= u <= end[2] and end[1] <= v <= end[3]
+               for i, (u, v) in enumerate(uv[1:], 2))  # the first pass goes through the end's box
+    out = Tracer().trace(frame.rgb.numpy(), tuple(uv[0]), "cable", [end], Z / F)
+    path = traced_topology.whole_cable_path(frame, [p.points for p in out.paths], end, length)
+    assert path is not None
+    assert traced_topology.read(frame, path).knots == 0

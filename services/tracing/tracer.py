@@ -8,9 +8,10 @@ cable ends (a dead end). A box is fitted to the end points of all final paths: w
 frame's width) gives TRACE_UNCERTAIN; otherwise TRACE_CERTAIN with the best path.
 
 Cable mode is knot mode for a whole-cable trace, from one endpoint into the other's box (the
-policy's check on DONE, orchestrator/traced_topology.py): each path branches more, and final
-paths that end together are all kept, since only their lengths tell a path that went round
-every loop from one that cut across.
+policy's check on DONE, orchestrator/traced_topology.py): each path branches more, a path that
+enters the end's box also goes on (the cable may pass by its end before it gets there), and
+final paths that end together are all kept, since only their lengths tell a path that went
+round every loop from one that cut across.
 
 The cable is segmented by brightness (the paper's assumption: it can be told from the
 background by colour thresholding). Work is bounded: at most `max_steps` expansions of at most
@@ -180,7 +181,14 @@ class Tracer:
                     np_ = Path(np.vstack([path.pts, cand[k]]), float(angs[k]), score=path.score + float(gain[k]),
                                length_px=path.length_px + step, length_m=path.length_m + step * m_per_px(*p))
                     hit = next((i for i, b in enumerate(targets) if _in_box(p, b)), -1) if targeted else -1
-                    if hit >= 0:
+                    if hit >= 0 and mode == "cable":
+                        # the cable may pass by its other end before it gets there: a path that
+                        # enters the end's box ends there, and a copy of it goes on
+                        if not _in_box(tuple(head), targets[hit]):
+                            finals.append(Path(np_.pts, np_.heading, np_.score, np_.length_px, np_.length_m, hit, "target"))
+                        if np_.length_m < limit_m:
+                            nxt.append(np_)
+                    elif hit >= 0:
                         np_.done, np_.target = "target", hit
                         finals.append(np_)
                     elif np_.length_m >= limit_m:
