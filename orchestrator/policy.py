@@ -59,10 +59,11 @@ class PolicyConfig:
     # diagram (orchestrator/traced_topology.py): loosened knots the detector misses
     traced_topology: bool = True
     cable_length_m: float = 2.7  # the cable's datasheet length: a whole-cable trace is this long
-    # a verification whose whole-cable trace found no path of the cable's length (the
-    # detector's views alone have missed loosened knots) is done again, up to this many times
-    # in a row, before the views alone may say DONE
-    unread_reverifications: int = 2
+    # a verification whose traced topology does not prove the cable unknotted (no path of the
+    # cable's length, or a knot if its ambiguous crossings went the other way) is done again,
+    # up to this many times in a row, before the views alone may say DONE: the views alone
+    # have missed loosened knots
+    unproven_reverifications: int = 2
     # before verifying, cable that went over the table's edge (a knot may hang there, out of
     # view) is pulled back, up to this many times in a row
     edge_pulls_before_verifying: int = 3
@@ -74,7 +75,7 @@ POLICIES: dict[str, PolicyConfig] = {
     # network and no partial dilation, no intermediate views in the incremental Reidemeister move
     "sgtm2-u": PolicyConfig(name="sgtm2-u", reidemeister_on_trace_uncertainty=False, cagepinch_members=1,
                             partial_dilation=False, intermediate_views=False, view_floor=None,
-                            traced_topology=False, unread_reverifications=0, edge_pulls_before_verifying=0),
+                            traced_topology=False, unproven_reverifications=0, edge_pulls_before_verifying=0),
 }
 
 
@@ -123,7 +124,7 @@ class Policy:
         self.cell, self.cfg, self.seed = cell, config, seed
         self.doubt = False  # the last verification saw a knot below the operating threshold
         self.traced_boxes: list = []  # knots the last verification's traced topology found
-        self.unread = 0  # verifications in a row whose traced topology could not be read
+        self.unproven = 0  # verifications in a row whose traced topology did not prove the cable unknotted
         self.edge_pulls = 0  # exposures in a row, before verifying, of cable over the table's edge
 
     # --- one step ---------------------------------------------------------------------------
@@ -275,7 +276,7 @@ class Policy:
             p_knot = 1.0 - float(np.prod([1.0 - v for v in views]))
         scores = ", ".join(f"{v:.2f}" for v in views)
         if p_knot >= self.cfg.done_below:
-            self.doubt, self.unread = True, 0
+            self.doubt, self.unproven = True, 0
             obs = f"P(knot) {p_knot:.2f} from {len(views)} view(s) (max knot scores {scores})"
             out.decision = self._decide("no-knot:incremental-reidemeister:knot-seen", "", obs, observation=obs)
             return out
@@ -284,15 +285,15 @@ class Policy:
             topo = self._traced_topology(*last)
             obs += f"; {topo.summary}" if topo else "; no whole-cable trace"
             if topo and topo.knots:
-                self.traced_boxes, self.unread = topo.knot_boxes, 0
+                self.traced_boxes, self.unproven = topo.knot_boxes, 0
                 out.decision = self._decide("no-knot:incremental-reidemeister:knot-traced", "", obs, observation=obs)
                 return out
-            if topo is None and self.unread < self.cfg.unread_reverifications:
-                self.unread += 1
-                obs += f"; verifying again ({self.unread} of {self.cfg.unread_reverifications})"
-                out.decision = self._decide("no-knot:incremental-reidemeister:unread", "", obs, observation=obs)
+            if not (topo and topo.proves_unknotted) and self.unproven < self.cfg.unproven_reverifications:
+                self.unproven += 1
+                obs += f"; verifying again ({self.unproven} of {self.cfg.unproven_reverifications})"
+                out.decision = self._decide("no-knot:incremental-reidemeister:unproven", "", obs, observation=obs)
                 return out
-        self.unread = 0
+        self.unproven = 0
         out.decision = self._decide("no-knot:done", "", obs, observation=obs)
         out.done = True
         return out

@@ -29,6 +29,8 @@ of a knotted cable (37 read as knotted) and 12 of 18 of an untangled one (none k
 
 from __future__ import annotations
 
+import itertools
+
 from dataclasses import dataclass
 from typing import Callable
 
@@ -41,6 +43,7 @@ from services.tracing.tracer import cable_mask, metres_per_pixel
 STEP_PX = 1.5  # the traced path is resampled this finely (px at 640 px width)
 SIDE_PX = (2.5, 6.0)  # heights are sampled this far along a pass, either side of a crossing
 MIN_DZ_M = 0.001  # passes closer in height than this: the crossing is ambiguous
+MAX_AMBIGUOUS_TRIED = 6  # a diagram is read every way round only up to this many ambiguous crossings
 BOX_PAD_PX = 6.0  # a knot's box: its arc's traced pixels padded by this (at 640 px width)
 # A path from one endpoint's box centre into the other's is the cable's length less a
 # centimetre or two (2.66-2.69 m of 2.7 m on the calibration rollouts); paths that skipped a
@@ -55,12 +58,19 @@ class TracedTopology:
     crossings: int
     ambiguous: int  # crossings whose passes differed in height by less than MIN_DZ_M
     knot_boxes: list[tuple[float, float, float, float]]  # each knot's pixel box, from the trace's start
+    unknotted_every_way: bool = False  # no knot whichever way the ambiguous crossings go
+
+    @property
+    def proves_unknotted(self) -> bool:
+        """The diagram is unknotted however its ambiguous crossings are read."""
+        return self.knots == 0 and self.unknotted_every_way
 
     @property
     def summary(self) -> str:
         return (f"traced topology: {self.knots} knot(s) over {self.crossings} crossing(s)"
                 f"{', closures disagree' if not self.agreed else ''}"
-                f"{f', {self.ambiguous} ambiguous' if self.ambiguous else ''}")
+                f"{f', {self.ambiguous} ambiguous' if self.ambiguous else ''}"
+                f"{', a knot if they go the other way' if self.knots == 0 and not self.unknotted_every_way else ''}")
 
 
 def resample(path_px, step: float) -> np.ndarray:
@@ -126,17 +136,30 @@ def read(frame, path_px) -> TracedTopology:
     cr = topology.crossings(flat)
     mask = cable_mask(frame.rgb.numpy())
     side = (SIDE_PX[0] * scale, SIDE_PX[1] * scale)
-    z = np.zeros(len(q))
-    ambiguous = 0
+    passes, unsure = [], []  # (upper, lower) segments of each crossing; which are ambiguous
     for si, sj in zip(cr.s_i, cr.s_j):
         hi, hj = (_pass_height(frame, q, L, float(np.interp(s, np.arange(len(L)), L)), mask, side) for s in (si, sj))
+        passes.append((int(si), int(sj)) if hi > hj else (int(sj), int(si)))
         if not (abs(hi - hj) >= MIN_DZ_M):  # NaN too
-            ambiguous += 1
-        k = int(si if hi > hj else sj)  # the upper pass's segment
-        z[k] = z[min(k + 1, len(z) - 1)] = 1.0
-    # image (u right, v down) to a right-handed table frame; only the diagram matters
-    P = np.column_stack([q[:, 0], -q[:, 1], z])
+            unsure.append(len(passes) - 1)
+
+    def diagram(flipped=()) -> np.ndarray:
+        """The traced path with each crossing's upper pass raised (the other one where
+        `flipped`), image (u right, v down) to a right-handed frame: only the diagram matters."""
+        z = np.zeros(len(q))
+        for c, (up, down) in enumerate(passes):
+            k = down if c in flipped else up
+            z[k] = z[min(k + 1, len(z) - 1)] = 1.0
+        return np.column_stack([q[:, 0], -q[:, 1], z])
+
+    P = diagram()
     kc = topology.count_knots(P)
+    # unknotted however the ambiguous crossings go: every other reading of them counted too
+    every_way = kc.count == 0 and len(unsure) <= MAX_AMBIGUOUS_TRIED
+    for n in range(1, len(unsure) + 1 if every_way else 0):
+        if any(topology.count_knots(diagram(set(f))).count for f in itertools.combinations(unsure, n)):
+            every_way = False
+            break
     boxes = []
     if kc.count:
         pad = BOX_PAD_PX * scale
@@ -144,7 +167,7 @@ def read(frame, path_px) -> TracedTopology:
             a = q[i0: i1 + 1]
             boxes.append((float(a[:, 0].min() - pad), float(a[:, 1].min() - pad),
                           float(a[:, 0].max() + pad), float(a[:, 1].max() + pad)))
-    return TracedTopology(kc.count, kc.agreed, len(cr), ambiguous, boxes)
+    return TracedTopology(kc.count, kc.agreed, len(cr), len(unsure), boxes, every_way)
 
 
 def between_endpoints(frame, ends, trace: Callable, cable_length_m: float) -> TracedTopology | None:
@@ -160,4 +183,4 @@ def between_endpoints(frame, ends, trace: Callable, cable_length_m: float) -> Tr
         path = whole_cable_path(frame, trace(start, b), b, cable_length_m)
         if path is not None:
             reads.append(read(frame, path))
-    return min(reads, key=lambda t: t.knots) if reads else None
+    return min(reads, key=lambda t: (t.knots, not t.proves_unknotted)) if reads else None

@@ -189,7 +189,7 @@ def test_a_verification_without_a_whole_cable_trace_is_done_again_then_the_views
         cell.detections = [[LEFT_END, RIGHT_END], [], [], [], [LEFT_END]]
         out = pol.step(k)
         if k < 2:
-            assert not out.done and out.decision.branch == "no-knot:incremental-reidemeister:unread"
+            assert not out.done and out.decision.branch == "no-knot:incremental-reidemeister:unproven"
             assert f"verifying again ({k + 1} of 2)" in out.decision.uncertainty.observation
     assert out.done and "no whole-cable trace" in out.decision.uncertainty.observation
     assert len([c for c in cell.commands if isinstance(c, m.IncrementalReidemeisterStage)]) == 12
@@ -357,7 +357,7 @@ def test_a_knot_only_the_traced_topology_sees_withholds_done_and_is_acted_on():
         out = pol.step(k)
     assert out.done and "no whole-cable trace" in out.decision.uncertainty.observation
     assert [d.branch for d in cell.decisions if d.branch.startswith("no-knot:incremental-reidemeister:")] == \
-        ["no-knot:incremental-reidemeister:unread"] * 2
+        ["no-knot:incremental-reidemeister:unproven"] * 2
     # and the ablation has no such check: the same views end in DONE
     cell = ScriptedCell(drawn_frame(P), [ends, ends], traces=[end_to_end])
     assert step(cell, "sgtm2-u").done

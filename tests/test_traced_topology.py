@@ -134,3 +134,25 @@ def test_the_tracer_in_cable_mode_goes_on_past_the_other_end():
     path = traced_topology.whole_cable_path(frame, [p.points for p in out.paths], end, length)
     assert path is not None
     assert traced_topology.read(frame, path).knots == 0
+
+
+def test_a_reading_with_ambiguous_crossings_proves_no_knot_only_if_every_way_is_unknotted():
+    # the overhand's picture with every strand at one height: the depth tells no crossing apart
+    P = loose_overhand()
+    flat = P.copy()
+    flat[:, 2] = 0.0035
+    t = traced_topology.read(drawn_frame(flat), to_px(flat))
+    assert t.ambiguous == t.crossings >= 3
+    assert not t.proves_unknotted  # read the other way, its crossings make the overhand
+    # a single curl, flat: one ambiguous crossing, unknotted whichever way it goes
+    a = np.linspace(0, 2 * np.pi, 60)
+    curl = np.vstack([np.column_stack([np.linspace(-0.3, 0.0, 30), np.zeros(30)]),
+                      np.column_stack([0.1 * np.sin(a), 0.1 - 0.1 * np.cos(a)])[1:],
+                      np.column_stack([np.linspace(0.0, 0.3, 30), np.linspace(0.0, -0.1, 30)])[1:]])
+    curl = np.column_stack([curl, np.full(len(curl), 0.0035)])
+    t = traced_topology.read(drawn_frame(curl), to_px(curl))
+    assert t.crossings >= 1 and t.ambiguous >= 1 and t.knots == 0
+    assert t.proves_unknotted
+    # and the untangled picture read from the depth proves it
+    Q = same_picture_no_knot(P)
+    assert traced_topology.read(drawn_frame(Q), to_px(Q)).proves_unknotted
