@@ -28,6 +28,8 @@ from services.robot import MAX_SEPARATION, WORKSPACE_CENTRE, pairing_reaches, re
 
 TAIL_POINTS = 12  # trace points handed to the cage-pinch network (the segment entering the knot)
 SNAP_PX = 6.0  # grasp pixels move onto the nearest cable pixel this close (at 640 px width)
+PULL_IN_RADIUS_M = 0.12  # an end no arm can lift is pulled in by the cable this close to it
+REIDEMEISTER_MIN_RISE_M = 0.07  # a Reidemeister move lifts each grasp at least to this height (services/motion)
 EDGE_TOUCH_M = 0.01  # cable this close to the table's edge, in the image, goes over it
 SPREAD_RADIUS_M = 0.40  # a heap is spread outward no farther than this from the workspace centre
 KNOT_EXPOSE_CENTRE = np.array([0.0, -0.05, 0.0])  # where a knot out of reach is dragged: the bimanual middle
@@ -95,6 +97,14 @@ class StepOutcome:
     decision: m.PolicyDecision
     done: bool = False
     primitives: list[str] = field(default_factory=list)  # the command types executed
+
+
+class CannotLift(Exception):
+    """An arm reaches its grasp on the table but not the grasp lifted as a move must lift it."""
+
+    def __init__(self, arm: str, point: np.ndarray):
+        super().__init__(f"the {arm} arm cannot lift its grasp at {np.round(point, 3).tolist()}")
+        self.arm, self.point = arm, np.asarray(point, float)
 
 
 def centre(box) -> tuple[float, float]:
@@ -223,7 +233,9 @@ class Policy:
 
     def _endpoint_grasps(self, frame, ends) -> tuple[np.ndarray, np.ndarray] | None:
         """Grasp points slightly down the cable from each endpoint (endpoint-mode traces),
-        left arm for the left one; None when an arm cannot reach its point."""
+        left arm for the left one; None when an arm cannot reach its point. Raises CannotLift
+        when both arms reach their points but one cannot lift its point as a Reidemeister move
+        must (the motion service would refuse the move)."""
         pts = []
         for e in ends:
             t = self.cell.trace(frame, centre(e.box), "endpoint", [])
@@ -232,15 +244,35 @@ class Policy:
         left, right = sorted(pts, key=lambda p: p[0])
         if not (reachable("left", left) and reachable("right", right)):
             return None
+        for arm, p in (("left", left), ("right", right)):
+            if not reachable(arm, np.array([p[0], p[1], REIDEMEISTER_MIN_RISE_M])):
+                raise CannotLift(arm, p)
         return left, right
 
     def _reidemeister(self, frame, ends, branch, detail, **unc) -> StepOutcome:
-        g = self._endpoint_grasps(frame, ends)
+        try:
+            g = self._endpoint_grasps(frame, ends)
+        except CannotLift as e:
+            return self._pull_in(frame, branch.split(":")[0] + ":endpoint-cannot-lift:exposure", e, detail, **unc)
         if g is None:
             return self._expose(frame, branch.split(":")[0] + ":endpoint-out-of-reach:exposure", detail, **unc)
         cmd = m.ReidemeisterMove(id="", left_grasp=tuple(g[0]), right_grasp=tuple(g[1]),
                                  lift_m=self.cfg.reidemeister_lift_m, spread_m=self.cfg.reidemeister_spread_m)
         return self._act(branch, cmd, detail, **unc)
+
+    def _pull_in(self, frame, branch, e: "CannotLift", detail, **unc) -> StepOutcome:
+        """An endpoint's grasp at the edge of its arm's reach: pull the cable there (the
+        nearest point an arm can carry, within PULL_IN_RADIUS_M) in toward the middle, where
+        both arms can take it up."""
+        _, W = pixels.cable_world_points(frame)
+        near = W[np.linalg.norm(W[:, :2] - e.point[:2], axis=1) <= PULL_IN_RADIUS_M] if len(W) else W
+        cmd = None
+        for g in near[np.argsort(np.linalg.norm(near[:, :2] - e.point[:2], axis=1))][:60]:
+            plan = pixels.pull_toward_centre(g, WORKSPACE_CENTRE, self.cfg.exposure_pull_m)
+            if plan:
+                cmd = _exposure(g, plan)
+                break
+        return self._act(branch, cmd or self._boundary_exposure(frame), f"{detail}; the {e.arm} arm cannot lift its grasp", **unc)
 
     def _verify(self, frame, ends, seen) -> StepOutcome:
         """The incremental Reidemeister move: the cable is looked at between stages (SGTM 2.0)
@@ -250,7 +282,10 @@ class Policy:
             self.edge_pulls += 1
             return self._expose(frame, "no-knot:cable-over-edge:exposure", seen)
         self.edge_pulls = 0
-        g = self._endpoint_grasps(frame, ends)
+        try:
+            g = self._endpoint_grasps(frame, ends)
+        except CannotLift as e:
+            return self._pull_in(frame, "no-knot:endpoint-cannot-lift:exposure", e, seen)
         if g is None:
             return self._expose(frame, "no-knot:endpoint-out-of-reach:exposure", seen)
         n = self.cfg.n_stages

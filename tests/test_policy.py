@@ -361,3 +361,19 @@ def test_a_knot_only_the_traced_topology_sees_withholds_done_and_is_acted_on():
     # and the ablation has no such check: the same views end in DONE
     cell = ScriptedCell(drawn_frame(P), [ends, ends], traces=[end_to_end])
     assert step(cell, "sgtm2-u").done
+
+
+def test_an_end_its_arm_reaches_but_cannot_lift_is_pulled_in_first():
+    # the right end's grasp lies 0.558 m from the right arm's base: reachable on the table,
+    # not at the height a Reidemeister move lifts it to (the motion service would refuse)
+    far_right = [(0.298, 0.358), (0.2, 0.358), (0.0, 0.1), (-0.3, 0.1)]
+    ends = [box_at(0.298, 0.358, "endpoint"), box_at(-0.3, 0.1, "endpoint")]
+    for policy in ("sgtm2", "sgtm2-u"):
+        cell = ScriptedCell(synthetic_frame(far_right), [ends])
+        out = step(cell, policy)
+        assert out.decision.branch == "no-knot:endpoint-cannot-lift:exposure"
+        assert "the right arm cannot lift its grasp" in out.decision.detail
+        (cmd,) = cell.commands
+        g, t = np.array(cmd.grasp), np.array(cmd.target)
+        assert np.linalg.norm(g[:2] - [0.25, 0.358]) < 0.12  # by the cable near that end, toward the middle
+        assert np.linalg.norm(t[:2] - [0.0, 0.05]) < np.linalg.norm(g[:2] - [0.0, 0.05]) - 0.2
