@@ -260,7 +260,7 @@ class Policy:
                                  lift_m=self.cfg.reidemeister_lift_m, spread_m=self.cfg.reidemeister_spread_m)
         return self._act(branch, cmd, detail, **unc)
 
-    def _pull_in(self, frame, branch, e: "CannotLift", detail, **unc) -> StepOutcome:
+    def _pull_in(self, frame, branch, e: CannotLift, detail, **unc) -> StepOutcome:
         """An endpoint's grasp at the edge of its arm's reach: pull the cable there (the
         nearest point an arm can carry, within PULL_IN_RADIUS_M) in toward the middle, where
         both arms can take it up."""
@@ -277,7 +277,7 @@ class Policy:
     def _verify(self, frame, ends, seen) -> StepOutcome:
         """The incremental Reidemeister move: the cable is looked at between stages (SGTM 2.0)
         and after the lay-out; DONE only if no view shows a knot (and, for SGTM 2.0, the
-        traced topology reads none)."""
+        traced topology proves there is none, or has failed to twice in a row)."""
         if self.edge_pulls < self.cfg.edge_pulls_before_verifying and len(pixels.edge_points(frame, EDGE_TOUCH_M)[1]):
             self.edge_pulls += 1
             return self._expose(frame, "no-knot:cable-over-edge:exposure", seen)
@@ -358,8 +358,7 @@ class Policy:
         at random (seeded), toward the centre. Cable that went over the table's edge is
         pulled first, and far (`edge_pull_m`, through the centre): the weight of what hangs
         drags a shorter pull back over the edge once the gripper lets go. With nothing
-        leaving (or none an arm can pull), the ends are hidden in the cable on the table: pull
-        a strand from its rim outward, away from its middle, to spread it."""
+        leaving (or none an arm can pull), the heap is spread instead."""
         rng = self._rng()
         for points, pull, beyond in ((pixels.edge_points, self.cfg.edge_pull_m, True),
                                      (pixels.boundary_points, self.cfg.exposure_pull_m, False)):
@@ -374,6 +373,12 @@ class Policy:
                 plan = pixels.pull_toward_centre(g, towards, pull)
                 if plan:
                     return _exposure(g, plan)
+        return self._spread_exposure(frame, rng)
+
+    def _spread_exposure(self, frame, rng: np.random.Generator) -> m.Exposure | None:
+        """All the cable on the table, its ends hidden in it: pull a strand on the rim of the
+        heap outward, away from its middle, staying well on the table; a rim out at the side
+        (nowhere farther to go) is pulled in instead."""
         _, W = pixels.cable_world_points(frame)
         W = W[pixels.within_reach(W)] if len(W) else W
         if len(W) == 0:
@@ -383,13 +388,13 @@ class Policy:
         rim = W[dist >= np.quantile(dist, 0.9)]
         for g in rim[rng.permutation(len(rim))[:20]]:
             out = (g[:2] - middle) / max(float(np.linalg.norm(g[:2] - middle)), 1e-6)
-            for f in np.linspace(self.cfg.exposure_pull_m, 0.05, 6):  # outward, staying well on the table
+            for f in np.linspace(self.cfg.exposure_pull_m, 0.05, 6):
                 t = g[:2] + f * out
                 if np.linalg.norm(t - WORKSPACE_CENTRE[:2]) <= SPREAD_RADIUS_M:
                     plan = pixels.pull_toward_centre(g, np.array([*t, 0.0]), f)
                     if plan:
                         return _exposure(g, plan)
-        for g in rim[rng.permutation(len(rim))[:20]]:  # a rim out at the side: pull it in
+        for g in rim[rng.permutation(len(rim))[:20]]:
             plan = pixels.pull_toward_centre(g, WORKSPACE_CENTRE, self.cfg.exposure_pull_m)
             if plan:
                 return _exposure(g, plan)
