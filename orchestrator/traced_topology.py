@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import itertools
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
@@ -59,6 +59,7 @@ class TracedTopology:
     ambiguous: int  # crossings whose passes differed in height by less than MIN_DZ_M
     knot_boxes: list[tuple[float, float, float, float]]  # each knot's pixel box, from the trace's start
     unknotted_every_way: bool = False  # no knot whichever way the ambiguous crossings go
+    readings_disagree: bool = False  # read the other way round, the cable did not prove unknotted
 
     @property
     def proves_unknotted(self) -> bool:
@@ -70,7 +71,8 @@ class TracedTopology:
         return (f"traced topology: {self.knots} knot(s) over {self.crossings} crossing(s)"
                 f"{', closures disagree' if not self.agreed else ''}"
                 f"{f', {self.ambiguous} ambiguous' if self.ambiguous else ''}"
-                f"{', a knot if they go the other way' if self.knots == 0 and not self.unknotted_every_way else ''}")
+                f"{', the other way round unproven' if self.readings_disagree else ''}"
+                f"{', a knot if they go the other way' if self.knots == 0 and not self.unknotted_every_way and not self.readings_disagree else ''}")
 
 
 def resample(path_px, step: float) -> np.ndarray:
@@ -174,8 +176,8 @@ def between_endpoints(frame, ends, trace: Callable, cable_length_m: float) -> Tr
     """The knots of the cable traced between endpoint boxes `ends[0]` and `ends[1]`, both
     ways round: each way's path of the cable's whole length is read, and the cable counts as
     knotted only if every reading says so (a path that jumped between strands is another
-    curve's diagram, and reads an untangled cable as knotted more easily than the reverse).
-    None without any such path. `trace(start_uv, target_box)` returns the tracer's final
+    curve's diagram, and reads an untangled cable as knotted more easily than the reverse),
+    and proven unknotted only if every reading proves it. None without any such path. `trace(start_uv, target_box)` returns the tracer's final
     paths (cable mode)."""
     reads = []
     for a, b in ((ends[0], ends[1]), (ends[1], ends[0])):
@@ -183,4 +185,9 @@ def between_endpoints(frame, ends, trace: Callable, cable_length_m: float) -> Tr
         path = whole_cable_path(frame, trace(start, b), b, cable_length_m)
         if path is not None:
             reads.append(read(frame, path))
-    return min(reads, key=lambda t: (t.knots, not t.proves_unknotted)) if reads else None
+    if not reads:
+        return None
+    best = min(reads, key=lambda t: (t.knots, not t.proves_unknotted))
+    # unknotted is proven only if every reading proves it: two that disagree prove nothing
+    every = all(t.proves_unknotted for t in reads)
+    return replace(best, unknotted_every_way=best.unknotted_every_way and every, readings_disagree=not every and best.knots == 0)

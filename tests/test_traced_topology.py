@@ -97,6 +97,8 @@ def test_both_ways_round_must_read_a_knot():
     assert t is not None and t.knots == 1
     t = traced_topology.between_endpoints(frame, ends, trace([through, detour]), length)
     assert t is not None and t.knots == 0
+    # but the two disagree: that proves nothing either way
+    assert not t.proves_unknotted and t.readings_disagree
     # a path far from the cable's length is no reading at all
     assert traced_topology.between_endpoints(frame, ends, trace([through, through[::-1]]), 1.5 * length) is None
 
