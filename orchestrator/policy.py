@@ -24,12 +24,11 @@ from msgspec.structs import replace
 
 from orchestrator import pixels, traced_topology
 from schemas import messages as m
-from services.robot import MAX_SEPARATION, WORKSPACE_CENTRE, pairing_reaches, reachable
+from services.robot import MAX_SEPARATION, MIN_LIFT_Z, WORKSPACE_CENTRE, pairing_reaches, reachable
 
 TAIL_POINTS = 12  # trace points handed to the cage-pinch network (the segment entering the knot)
 SNAP_PX = 6.0  # grasp pixels move onto the nearest cable pixel this close (at 640 px width)
 PULL_IN_RADIUS_M = 0.12  # an end no arm can lift is pulled in by the cable this close to it
-REIDEMEISTER_MIN_RISE_M = 0.07  # a Reidemeister move lifts each grasp at least to this height (services/motion)
 EDGE_TOUCH_M = 0.01  # cable this close to the table's edge, in the image, goes over it
 SPREAD_RADIUS_M = 0.40  # a heap is spread outward no farther than this from the workspace centre
 KNOT_EXPOSE_CENTRE = np.array([0.0, -0.05, 0.0])  # where a knot out of reach is dragged: the bimanual middle
@@ -245,7 +244,7 @@ class Policy:
         if not (reachable("left", left) and reachable("right", right)):
             return None
         for arm, p in (("left", left), ("right", right)):
-            if not reachable(arm, np.array([p[0], p[1], REIDEMEISTER_MIN_RISE_M])):
+            if not reachable(arm, np.array([p[0], p[1], MIN_LIFT_Z])):
                 raise CannotLift(arm, p)
         return left, right
 

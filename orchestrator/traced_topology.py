@@ -63,8 +63,9 @@ class TracedTopology:
 
     @property
     def proves_unknotted(self) -> bool:
-        """The diagram is unknotted however its ambiguous crossings are read."""
-        return self.knots == 0 and self.unknotted_every_way
+        """The diagram is unknotted however its ambiguous crossings are read, and no other
+        reading of the cable says otherwise."""
+        return self.knots == 0 and self.unknotted_every_way and not self.readings_disagree
 
     @property
     def summary(self) -> str:
@@ -177,8 +178,8 @@ def between_endpoints(frame, ends, trace: Callable, cable_length_m: float) -> Tr
     ways round: each way's path of the cable's whole length is read, and the cable counts as
     knotted only if every reading says so (a path that jumped between strands is another
     curve's diagram, and reads an untangled cable as knotted more easily than the reverse),
-    and proven unknotted only if every reading proves it. None without any such path. `trace(start_uv, target_box)` returns the tracer's final
-    paths (cable mode)."""
+    and proven unknotted only if every reading proves it. None without any such path.
+    `trace(start_uv, target_box)` returns the tracer's final paths (cable mode)."""
     reads = []
     for a, b in ((ends[0], ends[1]), (ends[1], ends[0])):
         start = ((a[0] + a[2]) / 2, (a[1] + a[3]) / 2)
@@ -189,5 +190,4 @@ def between_endpoints(frame, ends, trace: Callable, cable_length_m: float) -> Tr
         return None
     best = min(reads, key=lambda t: (t.knots, not t.proves_unknotted))
     # unknotted is proven only if every reading proves it: two that disagree prove nothing
-    every = all(t.proves_unknotted for t in reads)
-    return replace(best, unknotted_every_way=best.unknotted_every_way and every, readings_disagree=not every and best.knots == 0)
+    return replace(best, readings_disagree=best.knots == 0 and not all(t.proves_unknotted for t in reads))

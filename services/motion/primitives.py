@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from schemas import messages as m
-from services.robot import ARM_Z_MAX, DEFAULT_SPEED, MAX_SEPARATION, WORKSPACE_CENTRE, reachable
+from services.robot import ARM_Z_MAX, DEFAULT_SPEED, MAX_SEPARATION, MIN_LIFT_Z, WORKSPACE_CENTRE, reachable
 from services.world.world import Unreachable, World
 
 ARMS = ("left", "right")
@@ -132,7 +132,7 @@ def cage_pinch_dilation(world: World, cage, pinch, separation: float, cage_arm: 
 
 def _highest_reachable(arm: str, p: np.ndarray, z: float) -> np.ndarray:
     """Straight up from a grasp, as high as `z` or as the arm reaches there."""
-    while z > LAYOUT_Z + 0.05 and not reachable(arm, np.array([p[0], p[1], z])):
+    while z > MIN_LIFT_Z and not reachable(arm, np.array([p[0], p[1], z])):
         z -= 0.01
     return np.array([p[0], p[1], z])
 

@@ -19,6 +19,7 @@ ARM_Z_MAX = 0.45            # highest gripper position above the table top
 ARM_Z_MIN = 0.0             # lowest (the fingertips touch the foam)
 WORKSPACE_CENTRE = np.array([0.0, 0.05, 0.0])  # in front of the robot, both arms reach it
 MAX_SEPARATION = 1.05       # the grippers cannot be farther apart than this (two 0.56 m arms)
+MIN_LIFT_Z = 0.07           # a Reidemeister move lifts each grasp at least this high, or is refused
 
 MAX_SPEED = 1.0          # m/s, the fastest a primitive may ask a gripper to move
 DEFAULT_SPEED = 0.4      # m/s, the paper's code moved at about this speed
