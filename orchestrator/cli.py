@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     from services.detection import train as train_detection
 
     train_detection.add_args(ts.add_parser("detection", help="the endpoint and knot detector"))
+    from services.detection import train_verifier
+
+    train_verifier.add_args(ts.add_parser("verifier", help="the knot verifier: a second look at each knot box"))
     from services.cagepinch import train as train_cagepinch
 
     train_cagepinch.add_args(ts.add_parser("cagepinch", help="the cage-pinch ensemble"))
@@ -85,6 +88,10 @@ def main(argv: list[str] | None = None) -> int:
         from services.detection import train as train_detection
 
         return train_detection.run(args)
+    if args.cmd == "train" and args.train_what == "verifier":
+        from services.detection import train_verifier
+
+        return train_verifier.run(args)
     if args.cmd == "train" and args.train_what == "cagepinch":
         from services.cagepinch import train as train_cagepinch
 

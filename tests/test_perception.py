@@ -65,6 +65,36 @@ def test_shipped_detector_finds_knots_on_held_out_frames(shipped_recalls):
     assert total >= 10 and found / total >= FLOOR_KNOT_RECALL, shipped_recalls
 
 
+def test_knot_scores_are_the_verifiers(detector, heldout_scenes):
+    """The service's knot scores come from the knot verifier (not the detector's calibration),
+    the same for the same frame, and one box per knot: no two kept boxes overlap much."""
+    from services.detection import verifier as V
+
+    assert detector.verifier is not None and V.WEIGHTS.exists()
+    frame, _, _ = heldout_scenes[3]  # tier 3: several knots, several proposals
+    rgb, depth = frame.rgb.numpy(), frame.depth.numpy()
+    x, cands = detector.knot_proposals(rgb, depth)
+    assert len(cands) >= 3
+    want = detector.verifier.scores(x, [b for b, _ in cands], [r for _, r in cands])
+    got = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
+    assert sorted(round(float(w), 6) for w in want) != sorted(round(float(detector.calib("knot", r)), 6) for _, r in cands)
+    assert {b.score for b in got} <= {round(float(w), 6) for w in want}
+    assert all(V.iou(a.box, b.box) <= V.NMS_IOU for i, a in enumerate(got) for b in got[i + 1:])
+    again = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
+    assert again == got
+
+
+def test_overlapping_knot_boxes_keep_the_best():
+    from services.detection.verifier import suppress_overlaps
+
+    boxes = [(0, 0, 10, 10), (1, 1, 11, 11), (30, 30, 40, 40), (0, 0, 10, 5)]
+    # the second overlaps the first at IoU 0.68; the fourth overlaps the first at 0.5 and the
+    # second at 0.32; the third stands alone
+    assert suppress_overlaps(boxes, np.array([0.6, 0.9, 0.1, 0.2])).tolist() == [1, 3, 2]
+    assert suppress_overlaps(boxes, np.array([0.9, 0.6, 0.1, 0.2])).tolist() == [0, 2]
+    assert suppress_overlaps([], np.array([])).tolist() == []
+
+
 def test_cagepinch_points_lie_in_the_crop_and_are_deterministic(heldout_scenes):
     ens = C.load()
     frame, gt, px = heldout_scenes[0]

@@ -65,6 +65,18 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     k = s["knots"][0]
     o = ens(C.crop_input(rgb, depth, C.crop_geometry(k["box"]), np.asarray(s["centerline"])[:5]))
     assert o.heatmaps.shape == (2, C.CROP, C.CROP) and 0.0 <= o.cage_score <= 1.0
+    # the knot verifier, on the shipped detector's proposals, then in the detector
+    from services.detection import verifier as V
+    from services.detection.__main__ import Detector
+
+    ver = tmp_path / "ver.pt"
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "verifier", "--data", str(tiny_data), "--val", str(tiny_data),
+                        "--steps", "2", "--batch", "4", "--out", str(ver)], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    v = V.Verifier(ver)
+    assert v.meta["steps"] == 2 and v.meta["train_proposals"] > 0 and "calibration_at_0.99" in v.meta
+    boxes = Detector(verifier=ver).detect(rgb, depth, threshold=0.0)
+    assert all(0.0 <= b.score <= 1.0 for b in boxes)
 
 
 def test_datagen_from_recordings_renders_recorded_training_states_only(tmp_path):

@@ -97,6 +97,18 @@ def test_layout_is_flat_and_separated():
     assert GT.count_knots(P).count == 2
 
 
+def test_decoys_look_like_the_knots_and_are_none():
+    """A decoy (training data only) is the knot's curve with every crossing descending: the
+    same projection, within the strands' relaxing apart, and no knot."""
+    from services.world.datagen import decoys_of
+
+    plain, decoy = K.layout(2, 1), K.layout(2, 1, decoys=(1,))
+    assert [k.decoy for k in decoy.knots] == [False, True] and decoy.knot_vertex_ranges == plain.knot_vertex_ranges
+    assert np.abs(decoy.points[:, :2] - plain.points[:, :2]).max() < 0.02
+    assert GT.count_knots(decoy.points).count == 1 and GT.count_knots(K.layout(2, 1, decoys=(0, 1)).points).count == 0
+    assert decoys_of(3, 5, 0.0) == () and decoys_of(3, 5, 1.0) == (0, 1, 2) and decoys_of(3, 5, 0.5) == decoys_of(3, 5, 0.5)
+
+
 def test_state_roundtrip_continues_identically(world, flat):
     world.set_state(flat)
     world.advance(0.1)

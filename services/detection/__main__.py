@@ -2,7 +2,9 @@
 
 Scores are calibrated probabilities (see services/detection/model.py); boxes below the
 operating threshold (the paper's 0.99, `--threshold`) are dropped, and so are knot boxes
-that a simple loop of cable fills (services/detection/knotfilter.py).
+that a simple loop of cable fills (services/detection/knotfilter.py). A knot box's score is
+the knot verifier's (services/detection/verifier.py), a second network that looks at the
+box alone.
 """
 
 from __future__ import annotations
@@ -11,36 +13,64 @@ import argparse
 import sys
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from schemas import messages as m
 from services.bus import run_service
 from services.detection import model as D
+from services.detection import verifier as V
 from services.detection.knotfilter import is_simple_loop
 from services.nets import set_threads
 from services.tracing.tracer import cable_mask
 
 OPERATING_THRESHOLD = 0.99
+PROPOSAL_RAW = 0.1  # knot boxes of a lower raw score are never knots (nor verified: each costs time)
 
 
 class Detector:
-    def __init__(self, weights: Path = D.WEIGHTS, threshold: float = OPERATING_THRESHOLD, loop_filter: bool = True):
+    """The detector network, its calibration, the loop filter and (when its weights are
+    there) the knot verifier, which then gives knot boxes their scores."""
+
+    def __init__(self, weights: Path = D.WEIGHTS, threshold: float = OPERATING_THRESHOLD, loop_filter: bool = True,
+                 verifier: Path | None = V.WEIGHTS):
         self.model, self.calib, self.meta = D.load(weights)
         self.threshold = threshold
         self.loop_filter = loop_filter
+        self.verifier = V.Verifier(verifier) if verifier is not None else None
+
+    @torch.inference_mode()
+    def knot_proposals(self, rgb, depth) -> tuple[np.ndarray, list]:
+        """The network's input, and its knot boxes of raw score PROPOSAL_RAW or more that no
+        simple loop fills, as (box, raw score)."""
+        x = D.frame_input(rgb, depth)
+        out = self.model(torch.from_numpy(x)[None])
+        return x, self._knots(out, rgb)
+
+    def _knots(self, out, rgb) -> list:
+        cands = [(box, raw) for cls, box, raw in D.decode(out, D.Calibration(), PROPOSAL_RAW, self.model.cfg.max_boxes)
+                 if cls == "knot"]
+        if self.loop_filter and cands:
+            mask = cable_mask(rgb)  # once per frame, not per box
+            cands = [(box, raw) for box, raw in cands if not is_simple_loop(rgb, box, mask)]
+        return cands
 
     @torch.inference_mode()
     def detect(self, rgb, depth, threshold: float | None = None) -> list[m.Box]:
         thr = self.threshold if threshold is None else threshold
-        out = self.model(torch.from_numpy(D.frame_input(rgb, depth))[None])
-        boxes, mask = [], None
-        for cls, box, score in D.decode(out, self.calib, thr, self.model.cfg.max_boxes):
-            if cls == "knot" and self.loop_filter:
-                mask = cable_mask(rgb) if mask is None else mask  # once per frame, not per box
-                if is_simple_loop(rgb, box, mask):
-                    continue
-            boxes.append(m.Box(cls=cls, box=tuple(round(float(x), 2) for x in box), score=round(score, 6)))
-        return boxes
+        x = D.frame_input(rgb, depth)
+        out = self.model(torch.from_numpy(x)[None])
+        found = [f for f in D.decode(out, self.calib, thr, self.model.cfg.max_boxes) if f[0] == "endpoint"]
+        cands = self._knots(out, rgb)
+        boxes, raw = [b for b, _ in cands], [r for _, r in cands]
+        if self.verifier is not None:
+            scores = self.verifier.scores(x, boxes, raw)
+            order = V.suppress_overlaps(boxes, scores)
+        else:
+            scores = self.calib("knot", np.array(raw))
+            order = np.argsort(-scores, kind="stable")
+        found += [("knot", boxes[i], float(scores[i])) for i in order if scores[i] >= thr]
+        return [m.Box(cls=cls, box=tuple(round(float(v), 2) for v in box), score=round(score, 6)) for cls, box, score in found]
 
     def __call__(self, req: m.DetectRequest) -> m.DetectResult:
         f = req.frame
@@ -53,13 +83,16 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default=str(D.WEIGHTS))
     p.add_argument("--threshold", type=float, default=OPERATING_THRESHOLD, help="calibrated score threshold (the paper's 0.99)")
     p.add_argument("--no-loop-filter", action="store_true", help="keep knot boxes that a simple loop fills")
+    p.add_argument("--verifier", default=str(V.WEIGHTS), help="knot verifier weights (`sgtm train verifier`)")
+    p.add_argument("--no-verifier", action="store_true", help="score knot boxes by the detector's calibration alone")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default $SGTM_TORCH_THREADS or 1)")
 
 
 def make_handler(args, bus):
     set_threads(args.threads)
     try:
-        return Detector(Path(args.weights), args.threshold, not args.no_loop_filter)
+        return Detector(Path(args.weights), args.threshold, not args.no_loop_filter,
+                        None if args.no_verifier else Path(args.verifier))
     except FileNotFoundError as e:
         raise SystemExit(f"detection: {e}")
 

@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from services.detection import model as D
+from services.detection.model import iou
 from services.nets import set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
 from services.nets.training import step as train_step
@@ -165,14 +166,6 @@ def make_batch(samples, rng, crop: tuple[int, int]):
 
 
 # --- evaluation and calibration -------------------------------------------------------------
-
-
-def iou(a, b) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / u if u > 0 else 0.0
 
 
 def match(pred, truth, cls: str, width: int) -> tuple[list[bool], int]:

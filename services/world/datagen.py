@@ -147,21 +147,31 @@ def _add_coco(coco: dict, s: dict) -> None:
                                     "bbox": [x0, y0, x1 - x0, y1 - y0], "area": (x1 - x0) * (y1 - y0), "iscrowd": 0})
 
 
-def make_chain(args: tuple[int, int, int, int, int]) -> list[dict]:
-    """All frames of one world seed: (tier, seed, states, width, height) -> samples."""
+def decoys_of(tier: int, seed: int, share: float) -> tuple[int, ...]:
+    """Which knots of (tier, seed) are laid as decoys: each with probability `share`, drawn
+    from the seed alone."""
+    r = np.random.default_rng([seed, 11]).random(tier)
+    return tuple(int(i) for i in np.flatnonzero(r < share))
+
+
+def make_chain(args: tuple) -> list[dict]:
+    """All frames of one world seed: (tier, seed, states, renders, width, height, decoy share)
+    -> samples."""
     from services.motion.primitives import execute
     from services.world.camera import Camera
     from services.world.world import World
 
-    tier, seed, states, renders, width, height = args
+    tier, seed, states, renders, width, height, decoy_share = args
     world = World()
     cam = Camera(world, width, height)
     rng = np.random.default_rng([seed, 7])
-    world.reset(tier, seed)
+    decoys = decoys_of(tier, seed, decoy_share)
+    world.reset(tier, seed, decoys=decoys)
     out = []
     after = "initial"
     for k in range(states):
-        samples, tr = render_samples(world, cam, rng, renders, tier=tier, seed=seed, state=k, after=after)
+        samples, tr = render_samples(world, cam, rng, renders, tier=tier, seed=seed, state=k, after=after,
+                                     decoys=list(decoys))
         out += samples
         if k + 1 < states:
             for _ in range(6):  # a refused command moves nothing: draw another
@@ -274,7 +284,7 @@ def generate_from_recordings(paths: list[str], out: str, renders_per_state: int 
 
 def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, height: int = 480,
              states_per_seed: int = STATES_PER_SEED, renders_per_state: int = RENDERS_PER_STATE,
-             allow_eval_seeds: bool = False, progress: bool = True) -> dict:
+             allow_eval_seeds: bool = False, progress: bool = True, decoys: float = 0.0) -> dict:
     n_chains = -(-n // (states_per_seed * renders_per_state))
     if seed < 0:
         raise ValueError("--seed must be >= 0")
@@ -283,7 +293,9 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, heigh
                          f"cross it (seeds from {TRAIN_SEED_LIMIT:,} up are for evaluation)")
     root = Path(out)
     make_folders(root)
-    tasks = [((i % 3) + 1, seed + i, states_per_seed, renders_per_state, width, height) for i in range(n_chains)]
+    if not 0.0 <= decoys <= 1.0:
+        raise ValueError(f"--decoys is a share of the knots, from 0 to 1 (got {decoys})")
+    tasks = [((i % 3) + 1, seed + i, states_per_seed, renders_per_state, width, height, decoys) for i in range(n_chains)]
     coco = empty_coco()
     t0 = time.time()
     bar = None
@@ -302,7 +314,7 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, heigh
             bar.close()
     (root / "annotations.json").write_text(json.dumps(coco))
     meta = {"n": written, "seed": seed, "seeds": [seed, seed + n_chains - 1], "states_per_seed": states_per_seed,
-            "renders_per_state": renders_per_state, "width": width, "height": height,
+            "renders_per_state": renders_per_state, "width": width, "height": height, "decoys": decoys,
             "seconds": round(time.time() - t0, 1)}
     (root / "meta.json").write_text(json.dumps(meta, indent=2))
     return meta
@@ -322,6 +334,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--states-per-seed", type=int, default=STATES_PER_SEED)
     p.add_argument("--renders-per-state", type=int, default=RENDERS_PER_STATE)
+    p.add_argument("--decoys", type=float, default=0.0, metavar="SHARE",
+                   help="lay this share of the knots as decoys: unknots that look like them from above "
+                        "(hard negatives for the knot verifier)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -340,7 +355,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         meta = generate(args.n, args.seed, args.out, args.jobs, args.width, args.height, args.states_per_seed,
-                        args.renders_per_state)
+                        args.renders_per_state, decoys=args.decoys)
     except ValueError as e:
         print(f"sgtm datagen: {e}", file=sys.stderr)
         return 2

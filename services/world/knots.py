@@ -38,6 +38,7 @@ class KnotSpec:
     size: str           # "loose" | "dense"
     diameter: float     # metres, larger extent of the knot body
     placement: str      # "end" | "middle" (of the whole series)
+    decoy: bool = False  # laid as an unknot that looks like the knot (training data only)
 
 
 @dataclass
@@ -335,9 +336,16 @@ def relax(points: np.ndarray, target: float = 3.3 * CABLE_RADIUS, iters: int = 3
     return v
 
 
-def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
-    """The flat knotted centre line of (tier, seed): N_VERT points, vertex 0 = endpoint 0."""
-    specs = knot_specs(tier, seed)
+def layout(tier: int, seed: int, max_attempts: int = 200, decoys: tuple[int, ...] = ()) -> Layout:
+    """The flat knotted centre line of (tier, seed): N_VERT points, vertex 0 = endpoint 0.
+
+    The knots numbered in `decoys` (of `knot_specs`) are laid as decoys: the same curve, but
+    at each of its crossings the strand the cable reaches first lies over. Such a descending
+    diagram is always an unknot, so it looks like the knot from above, and only the over and
+    under of its crossings say it is none: hard negatives for the knot detector. The walk is
+    the same as without decoys; only the strands' relaxing apart, which follows the heights,
+    moves them (by 1-2 cm at most)."""
+    specs = [KnotSpec(**{**k.__dict__, "decoy": i in decoys}) for i, k in enumerate(knot_specs(tier, seed))]
     rng = np.random.default_rng([23, tier, seed])
     tmpls = [knot_template(k.type, k.diameter) for k in specs]
     klen = [G.arclength(t[0])[-1] for t in tmpls]
@@ -397,6 +405,8 @@ def layout(tier: int, seed: int, max_attempts: int = 200) -> Layout:
                 ok = False
                 break
             q, zp, m = placed
+            if specs[k].decoy:  # falling along the cable: the earlier strand is over at every crossing
+                zp = -np.arange(len(zp), dtype=float)
             walker.pts = np.vstack([walker.pts, q])
             zpar += list(zp)
             body += list(m)

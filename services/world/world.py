@@ -309,12 +309,13 @@ class World:
         self._park_all()
         self.set_bending(1.0)
 
-    def reset(self, tier: int, seed: int, drop: bool = True) -> ResetInfo:
+    def reset(self, tier: int, seed: int, drop: bool = True, decoys: tuple[int, ...] = ()) -> ResetInfo:
         """The paper's initial state for (tier, seed): lay the knots flat, ramp the bending
         stiffness in while it settles, raise both endpoints as high as possible without
         lifting the knots (at most LIFT_MAX), drop them, settle. A pure function of
-        (tier, seed): the same arguments give bit-identical qpos."""
-        lay = K.layout(tier, seed)
+        (tier, seed): the same arguments give bit-identical qpos. `decoys` (training data
+        only) lays those knots as look-alike unknots (`knots.layout`)."""
+        lay = K.layout(tier, seed, decoys=tuple(decoys))
         self._clear()
         self.set_cable(lay.points)
         # bending ramp: 2% for 0.3 s, up to 100% over 0.7 s (SIM-NOTES)
