@@ -334,7 +334,7 @@ def add_parser(sub) -> None:
     q.add_argument("--untie", type=int, default=30, help="knots whose predicted and oracle points are executed")
     q.add_argument("--json", action="store_true")
     q.add_argument("--detection-weights", default=None)
-    q.add_argument("--no-verifier", action="store_true", help="score knot boxes by the detector's calibration alone")
+    q.add_argument("--verifier", action="store_true", help="the detection service scores knot boxes by the knot verifier")
     q.add_argument("--cagepinch-weights", default=None)
     q.add_argument("--kappa", type=float, default=None)
     q.add_argument("--scenes", default=None, metavar="FILE",
@@ -358,7 +358,7 @@ def run(args) -> int:
         s.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     extra = {"detection": (["--weights", args.detection_weights] if args.detection_weights else [])
-             + (["--no-verifier"] if args.no_verifier else []),
+             + (["--verifier"] if args.verifier else []),
              "cagepinch": (["--weights", args.cagepinch_weights] if args.cagepinch_weights else [])
              + (["--kappa", str(args.kappa)] if args.kappa is not None else [])}
     procs = start_services(endpoint, "eval", extra)

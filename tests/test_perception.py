@@ -65,12 +65,15 @@ def test_shipped_detector_finds_knots_on_held_out_frames(shipped_recalls):
     assert total >= 10 and found / total >= FLOOR_KNOT_RECALL, shipped_recalls
 
 
-def test_knot_scores_are_the_verifiers(detector, heldout_scenes):
-    """The service's knot scores come from the knot verifier (not the detector's calibration),
-    the same for the same frame, and one box per knot: no two kept boxes overlap much."""
+def test_knot_scores_are_the_verifiers(heldout_scenes):
+    """With the shipped knot verifier, knot scores come from it (not the detector's
+    calibration), the same for the same frame, and one box per knot: no two kept boxes
+    overlap much."""
     from services.detection import verifier as V
+    from services.detection.__main__ import Detector
 
-    assert detector.verifier is not None and V.WEIGHTS.exists()
+    detector = Detector(verifier=V.WEIGHTS)
+    assert detector.verifier is not None and detector.verifier.meta["train_proposals"] > 1000
     frame, _, _ = heldout_scenes[3]  # tier 3: several knots, several proposals
     rgb, depth = frame.rgb.numpy(), frame.depth.numpy()
     x, cands = detector.knot_proposals(rgb, depth)
@@ -147,7 +150,7 @@ def test_detection_and_cagepinch_services_over_the_bus(router, heldout_scenes):
 
 
 # Floors that catch broken weights, below the measured figures (`sgtm eval perception --n 200`:
-# endpoint recall 0.995, knot recall 0.886 at the 0.99 threshold; the DAgger round lowered the
-# latter from 0.942, as its knot scores near the top became less sure, see the README).
+# endpoint recall 0.995, knot recall 0.886 at the 0.99 threshold, 0.914 with the knot verifier;
+# the DAgger round had lowered it from 0.942, see the README).
 FLOOR_ENDPOINT_RECALL = 0.9
 FLOOR_KNOT_RECALL = 0.8

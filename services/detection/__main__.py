@@ -2,9 +2,10 @@
 
 Scores are calibrated probabilities (see services/detection/model.py); boxes below the
 operating threshold (the paper's 0.99, `--threshold`) are dropped, and so are knot boxes
-that a simple loop of cable fills (services/detection/knotfilter.py). A knot box's score is
-the knot verifier's (services/detection/verifier.py), a second network that looks at the
-box alone.
+that a simple loop of cable fills (services/detection/knotfilter.py). With `--verifier`, a
+knot box's score is the knot verifier's (services/detection/verifier.py), a second network
+that looks at the box alone; off by default (see the README: it raised knot recall at 0.99
+on held-out states, but not the policy's results in the bench).
 """
 
 from __future__ import annotations
@@ -29,11 +30,11 @@ PROPOSAL_RAW = 0.1  # knot boxes of a lower raw score are never knots (nor verif
 
 
 class Detector:
-    """The detector network, its calibration, the loop filter and (when its weights are
-    there) the knot verifier, which then gives knot boxes their scores."""
+    """The detector network, its calibration, the loop filter and (when given its weights)
+    the knot verifier, which then gives knot boxes their scores."""
 
     def __init__(self, weights: Path = D.WEIGHTS, threshold: float = OPERATING_THRESHOLD, loop_filter: bool = True,
-                 verifier: Path | None = V.WEIGHTS):
+                 verifier: Path | None = None):
         self.model, self.calib, self.meta = D.load(weights)
         self.threshold = threshold
         self.loop_filter = loop_filter
@@ -83,8 +84,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default=str(D.WEIGHTS))
     p.add_argument("--threshold", type=float, default=OPERATING_THRESHOLD, help="calibrated score threshold (the paper's 0.99)")
     p.add_argument("--no-loop-filter", action="store_true", help="keep knot boxes that a simple loop fills")
-    p.add_argument("--verifier", default=str(V.WEIGHTS), help="knot verifier weights (`sgtm train verifier`)")
-    p.add_argument("--no-verifier", action="store_true", help="score knot boxes by the detector's calibration alone")
+    p.add_argument("--verifier", nargs="?", const=str(V.WEIGHTS), default=None, metavar="WEIGHTS",
+                   help="score knot boxes by the knot verifier (`sgtm train verifier`; without WEIGHTS the shipped "
+                        "ones); by default the detector's calibration scores them")
     p.add_argument("--threads", type=int, default=None, help="torch threads (default $SGTM_TORCH_THREADS or 1)")
 
 
@@ -92,7 +94,7 @@ def make_handler(args, bus):
     set_threads(args.threads)
     try:
         return Detector(Path(args.weights), args.threshold, not args.no_loop_filter,
-                        None if args.no_verifier else Path(args.verifier))
+                        Path(args.verifier) if args.verifier else None)
     except FileNotFoundError as e:
         raise SystemExit(f"detection: {e}")
 

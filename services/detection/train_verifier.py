@@ -70,8 +70,8 @@ def propose(detector, samples: list[dict], rng: np.random.Generator, jitters: in
 
 def kept_and_true(score: np.ndarray, p: Proposals, suppress: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """What the detection service makes of scored proposals: which it keeps (V.suppress_overlaps
-    in each frame, with the verifier), and which of those are true, matched one to one to the frame's knots, best
-    score first, as the detection eval does."""
+    in each frame, as with the verifier), and which of those are true: matched one to one to
+    the frame's knots, best score first, as the detection eval does."""
     keep = np.zeros(len(score), bool)
     true = np.zeros(len(score), bool)
     for f, knots in enumerate(p.truth):
