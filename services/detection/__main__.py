@@ -26,7 +26,7 @@ from services.nets import set_threads
 from services.tracing.tracer import cable_mask
 
 OPERATING_THRESHOLD = 0.99
-PROPOSAL_RAW = 0.1  # knot boxes of a lower raw score are never knots (nor verified: each costs time)
+PROPOSAL_RAW = 0.1  # the verifier sees knot boxes of this raw score or more (each costs time)
 
 
 class Detector:
@@ -49,28 +49,30 @@ class Detector:
         return x, self._knots(out, rgb)
 
     def _knots(self, out, rgb) -> list:
-        cands = [(box, raw) for cls, box, raw in D.decode(out, D.Calibration(), PROPOSAL_RAW, self.model.cfg.max_boxes)
-                 if cls == "knot"]
-        if self.loop_filter and cands:
-            mask = cable_mask(rgb)  # once per frame, not per box
-            cands = [(box, raw) for box, raw in cands if not is_simple_loop(rgb, box, mask)]
-        return cands
+        return self._not_loops(rgb, [(box, raw) for cls, box, raw in
+                                     D.decode(out, D.Calibration(), PROPOSAL_RAW, self.model.cfg.max_boxes) if cls == "knot"])
+
+    def _not_loops(self, rgb, boxes: list) -> list:
+        """The (box, score) pairs of `boxes` that no simple loop fills (all, without the filter)."""
+        if not self.loop_filter or not boxes:
+            return boxes
+        mask = cable_mask(rgb)  # once per frame, not per box
+        return [(box, sc) for box, sc in boxes if not is_simple_loop(rgb, box, mask)]
 
     @torch.inference_mode()
     def detect(self, rgb, depth, threshold: float | None = None) -> list[m.Box]:
         thr = self.threshold if threshold is None else threshold
         x = D.frame_input(rgb, depth)
         out = self.model(torch.from_numpy(x)[None])
-        found = [f for f in D.decode(out, self.calib, thr, self.model.cfg.max_boxes) if f[0] == "endpoint"]
-        cands = self._knots(out, rgb)
-        boxes, raw = [b for b, _ in cands], [r for _, r in cands]
-        if self.verifier is not None:
-            scores = self.verifier.scores(x, boxes, raw)
-            order = V.suppress_overlaps(boxes, scores)
-        else:
-            scores = self.calib("knot", np.array(raw))
-            order = np.argsort(-scores, kind="stable")
-        found += [("knot", boxes[i], float(scores[i])) for i in order if scores[i] >= thr]
+        found = D.decode(out, self.calib, thr, self.model.cfg.max_boxes)
+        if self.verifier is None:  # the detector's calibrated boxes; the loop filter only on those kept
+            knots = self._not_loops(rgb, [(box, sc) for cls, box, sc in found if cls == "knot"])
+        else:  # every proposal scored by the verifier, as it was trained; one box per knot
+            cands = self._knots(out, rgb)
+            boxes = [b for b, _ in cands]
+            scores = self.verifier.scores(x, boxes, [r for _, r in cands])
+            knots = [(boxes[i], float(scores[i])) for i in V.suppress_overlaps(boxes, scores) if scores[i] >= thr]
+        found = [f for f in found if f[0] == "endpoint"] + [("knot", box, sc) for box, sc in knots]
         return [m.Box(cls=cls, box=tuple(round(float(v), 2) for v in box), score=round(score, 6)) for cls, box, score in found]
 
     def __call__(self, req: m.DetectRequest) -> m.DetectResult:
