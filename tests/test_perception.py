@@ -154,3 +154,25 @@ def test_detection_and_cagepinch_services_over_the_bus(router, heldout_scenes):
 # the DAgger round had lowered it from 0.942, see the README).
 FLOOR_ENDPOINT_RECALL = 0.9
 FLOOR_KNOT_RECALL = 0.8
+
+
+def test_detection_service_with_the_verifier_over_the_bus(router, heldout_scenes):
+    """`python -m services.detection --verifier` answers with the verifier's knot scores."""
+    from services.bus import Bus
+    from services.detection import verifier as V
+    from services.detection.__main__ import Detector
+
+    procs = [spawn([PY, "-m", "services.detection", "--cell", "pv", "--verifier"], endpoint=router)]
+    try:
+        with Bus(router, cell="pv", name="t") as bus:
+            wait_services(bus, ["detection"], procs, timeout=120)
+            frame, _, _ = heldout_scenes[3]
+            r = bus.call("detection", s.DetectRequest(id="v:1", frame=frame, threshold=0.0), timeout=60)
+            want = Detector(verifier=V.WEIGHTS).detect(frame.rgb.numpy(), frame.depth.numpy(), threshold=0.0)
+            got, want = [b for b in r.boxes if b.cls == "knot"], [b for b in want if b.cls == "knot"]
+            # the same boxes and scores (up to float sums over torch's thread counts, 1 in the service)
+            assert len(got) == len(want) > 0 and [b.box for b in got] == [b.box for b in want]
+            assert np.allclose([b.score for b in got], [b.score for b in want], atol=1e-3)
+    finally:
+        for p in procs:
+            stop(p)
