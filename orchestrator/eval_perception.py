@@ -28,6 +28,7 @@ import numpy as np
 from orchestrator.pixels import grasp_point
 from orchestrator.policy import centre, snap_radius_px
 from schemas import messages as m
+from services.detection.boxes import iou
 from services.robot import pairing_reaches
 
 EVAL_SEED_START = 1_000_000
@@ -78,13 +79,6 @@ def make_scenes(n: int, seed: int, width: int, height: int, during: float = 0.5)
                          gt, tr, cam.project(P), world.get_state()))
     cam.close()
     return out
-
-
-def iou(a, b) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - ix * iy
-    return ix * iy / u if u > 0 else 0.0
 
 
 @dataclass

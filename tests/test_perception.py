@@ -13,16 +13,10 @@ import pytest
 import schemas as s
 from services.cagepinch import model as C
 from services.detection import model as D
+from services.detection.boxes import iou
 from tests.conftest import PY, spawn, stop, wait_services
 
 pytestmark = pytest.mark.skipif(not (D.WEIGHTS.exists() and C.WEIGHTS.exists()), reason="no shipped weights")
-
-
-def iou(a, b) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    u = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - ix * iy
-    return ix * iy / u if u > 0 else 0.0
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +76,7 @@ def test_knot_scores_are_the_verifiers(heldout_scenes):
     got = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
     assert sorted(round(float(w), 6) for w in want) != sorted(round(float(detector.calib("knot", r)), 6) for _, r in cands)
     assert {b.score for b in got} <= {round(float(w), 6) for w in want}
-    assert all(V.iou(a.box, b.box) <= V.NMS_IOU for i, a in enumerate(got) for b in got[i + 1:])
+    assert all(iou(a.box, b.box) <= V.NMS_IOU for i, a in enumerate(got) for b in got[i + 1:])
     again = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
     assert again == got
 

@@ -41,11 +41,15 @@ class Detector:
         self.verifier = V.Verifier(verifier) if verifier is not None else None
 
     @torch.inference_mode()
+    def _forward(self, rgb, depth) -> tuple[np.ndarray, dict]:
+        """The network's input for the frame, and its output."""
+        x = D.frame_input(rgb, depth)
+        return x, self.model(torch.from_numpy(x)[None])
+
     def knot_proposals(self, rgb, depth) -> tuple[np.ndarray, list]:
         """The network's input, and its knot boxes of raw score PROPOSAL_RAW or more that no
         simple loop fills, as (box, raw score)."""
-        x = D.frame_input(rgb, depth)
-        out = self.model(torch.from_numpy(x)[None])
+        x, out = self._forward(rgb, depth)
         return x, self._knots(out, rgb)
 
     def _knots(self, out, rgb) -> list:
@@ -62,8 +66,7 @@ class Detector:
     @torch.inference_mode()
     def detect(self, rgb, depth, threshold: float | None = None) -> list[m.Box]:
         thr = self.threshold if threshold is None else threshold
-        x = D.frame_input(rgb, depth)
-        out = self.model(torch.from_numpy(x)[None])
+        x, out = self._forward(rgb, depth)
         found = D.decode(out, self.calib, thr, self.model.cfg.max_boxes)
         if self.verifier is None:  # the detector's calibrated boxes; the loop filter only on those kept
             knots = self._not_loops(rgb, [(box, sc) for cls, box, sc in found if cls == "knot"])

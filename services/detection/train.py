@@ -22,7 +22,7 @@ import torch
 import torch.nn.functional as F
 
 from services.detection import model as D
-from services.detection.model import iou
+from services.detection.boxes import iou
 from services.nets import set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
 from services.nets.training import step as train_step

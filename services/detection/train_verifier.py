@@ -23,7 +23,7 @@ import torch.nn.functional as F
 
 from services.detection import model as D
 from services.detection import verifier as V
-from services.detection.model import iou
+from services.detection.boxes import iou
 from services.detection.train import MATCH_IOU, isotonic, load_split, read_frame
 from services.nets import set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out

@@ -20,7 +20,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from services.detection.model import Calibration, iou
+from services.detection.boxes import iou
+from services.detection.model import Calibration
 from services.nets import ConvBN
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "knot_verifier.pt"
