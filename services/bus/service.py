@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import hashlib
 import logging
 import os
 import signal
 import sys
 import threading
 import traceback
+import zlib
 from typing import Any, Callable
 
 import msgspec
@@ -38,7 +38,7 @@ class Service:
         if self.request_type is None:
             raise ValueError(f"no request type declared for service {name!r} in schemas/keys.py")
         self.served = 0
-        self._answered: dict[bytes, Message] = {}  # recent replies by request digest (retries)
+        self._answered: dict[tuple, Message] = {}  # recent replies by request fingerprint (retries)
 
     def handle(self, payload: bytes) -> Message:
         header = codec.peek(payload)
@@ -74,8 +74,10 @@ class Service:
         for sample in sub:
             payload = sample.payload.to_bytes()
             # a retry (the same bytes: id and stamp) of a request already handled gets the same
-            # reply again, so a motion is executed at most once
-            seen = hashlib.blake2b(payload, digest_size=16).digest()
+            # reply again, so a motion is executed at most once; the fingerprint is the header and
+            # a CRC of the bytes (a cryptographic hash of a 2 MB frame cost 2.4 ms a request)
+            h = codec.peek(payload)
+            seen = (h.type, h.id, h.stamp_ns, len(payload), zlib.crc32(payload))
             reply = self._answered.get(seen)
             if reply is None:
                 reply = self.handle(payload)

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from services.nets import UNetLite
+from services.nets import UNetLite, channels_last, for_inference, frame_maps
 
 CROP = 96
 TAIL_SIGMA_PX = 2.0  # the incoming segment's Gaussian, in crop pixels
@@ -54,15 +54,6 @@ def crop_geometry(box, pad: float = 0.15, min_size: float = 40.0) -> CropGeometr
     side = max(x1 - x0, y1 - y0, min_size) * (1 + 2 * pad)
     cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
     return CropGeometry(cx - side / 2, cy - side / 2, side)
-
-
-def frame_maps(rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The frame's intensity (0..1) and height above the table (5 cm units) as float32."""
-    grey = rgb.astype(np.float32).mean(2) / 255.0
-    valid = depth > 0
-    table = float(np.median(depth[valid])) if valid.any() else 0.0
-    height = np.where(valid, (table - depth) / 0.05, 0.0).astype(np.float32)
-    return grey, height
 
 
 def crop_from_maps(grey: np.ndarray, height: np.ndarray, g: CropGeometry, tail_px, origin=(0.0, 0.0)) -> np.ndarray:
@@ -117,7 +108,7 @@ class Ensemble:
 
     @torch.inference_mode()
     def __call__(self, x: np.ndarray, members: int | None = None) -> EnsembleOutput:
-        t = torch.from_numpy(x)[None]
+        t = channels_last(x)
         maps = [torch.sigmoid(m(t))[0] for m in self.members[: members or len(self.members)]]
         h = torch.stack(maps).min(0).values.numpy()  # the worst case over the ensemble
         pts, scores = [], []
@@ -142,6 +133,5 @@ def load(path: Path = WEIGHTS) -> Ensemble:
     for sd in ck["members"]:
         m = CagePinchFCN(tuple(ck["widths"]), ck["dec_ch"])
         m.load_state_dict(sd)
-        m.eval()
-        members.append(m)
+        members.append(for_inference(m))
     return Ensemble(members, float(ck["kappa"]), json.loads(ck.get("meta", "{}")))

@@ -21,7 +21,7 @@ import torch.nn.functional as F
 
 from services.cagepinch import model as C
 from services.detection.train import load_split, read_frame
-from services.nets import set_threads
+from services.nets import frame_maps, set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
 from services.nets.training import step as train_step
 
@@ -66,7 +66,7 @@ def _window(ex: dict):
     """The frame's maps around the knot, read once and kept (a crop and its jitter fit)."""
     if "_win" not in ex:
         rgb, depth = read_frame(ex["sample"])
-        grey, height = C.frame_maps(rgb, depth)
+        grey, height = frame_maps(rgb, depth)
         g = C.crop_geometry(ex["box"])
         m = 0.6 * g.size
         h, w = grey.shape

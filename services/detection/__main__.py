@@ -22,7 +22,7 @@ from services.bus import run_service
 from services.detection import model as D
 from services.detection import verifier as V
 from services.detection.knotfilter import is_simple_loop
-from services.nets import set_threads
+from services.nets import channels_last, for_inference, set_threads
 from services.tracing.tracer import cable_mask
 
 OPERATING_THRESHOLD = 0.99
@@ -35,7 +35,8 @@ class Detector:
 
     def __init__(self, weights: Path = D.WEIGHTS, threshold: float = OPERATING_THRESHOLD, loop_filter: bool = True,
                  verifier: Path | None = None):
-        self.model, self.calib, self.meta = D.load(weights)
+        model, self.calib, self.meta = D.load(weights)
+        self.model = for_inference(model)
         self.threshold = threshold
         self.loop_filter = loop_filter
         self.verifier = V.Verifier(verifier) if verifier is not None else None
@@ -44,7 +45,7 @@ class Detector:
     def _forward(self, rgb, depth) -> tuple[np.ndarray, dict]:
         """The network's input for the frame, and its output."""
         x = D.frame_input(rgb, depth)
-        return x, self.model(torch.from_numpy(x)[None])
+        return x, self.model(channels_last(x))
 
     def knot_proposals(self, rgb, depth) -> tuple[np.ndarray, list]:
         """The network's input, and its knot boxes of raw score PROPOSAL_RAW or more that no

@@ -18,7 +18,7 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-from services.nets import UNetLite
+from services.nets import UNetLite, frame_maps
 
 CLASSES = ("endpoint", "knot")
 STRIDE = 4
@@ -35,12 +35,8 @@ class DetectorConfig:
 
 def frame_input(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
     """2 x H x W float32: grey in about [-1, 3], height above the table in 5 cm units."""
-    grey = rgb.astype(np.float32).mean(axis=2) / 255.0
-    grey = (grey - 0.25) / 0.25
-    valid = depth > 0
-    table = float(np.median(depth[valid])) if valid.any() else 0.0
-    height = np.where(valid, (table - depth) / 0.05, 0.0).astype(np.float32)
-    return np.stack([grey, np.clip(height, -1.0, 4.0)]).astype(np.float32)
+    grey, height = frame_maps(rgb, depth)
+    return np.stack([(grey - np.float32(0.25)) / np.float32(0.25), np.clip(height, -1.0, 4.0)]).astype(np.float32)
 
 
 class CenterNetLite(nn.Module):

@@ -22,7 +22,7 @@ from torch import nn
 
 from services.detection.boxes import iou
 from services.detection.model import Calibration
-from services.nets import ConvBN
+from services.nets import ConvBN, channels_last, for_inference
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "knot_verifier.pt"
 CROP = 64  # crop side in pixels, after scaling
@@ -106,7 +106,7 @@ class Verifier:
         ck = torch.load(path, map_location="cpu", weights_only=False)
         self.net = KnotVerifier(VerifierConfig(**{k: tuple(v) for k, v in ck["config"].items()}))
         self.net.load_state_dict(ck["state_dict"])
-        self.net.eval()
+        self.net = for_inference(self.net)
         self.calib = Calibration({"knot": [tuple(p) for p in ck["calibration"]]})
         self.meta = json.loads(ck.get("meta", "{}"))
 
@@ -116,7 +116,7 @@ class Verifier:
         if not boxes:
             return np.zeros(0)
         fill = table_values(x)
-        crops = torch.from_numpy(np.stack([crop_of(x, b, fill) for b in boxes]))
+        crops = channels_last(np.stack([crop_of(x, b, fill) for b in boxes]))
         return torch.sigmoid(self.net(crops, torch.tensor(raw, dtype=torch.float32))).numpy().astype(np.float64)
 
     def scores(self, x: np.ndarray, boxes: list, raw: list[float]) -> np.ndarray:

@@ -7,11 +7,15 @@ stride 4; the cage-pinch FCN at stride 1 on a knot crop.
 
 from __future__ import annotations
 
+import copy
 import os
 
+import cv2
+import numpy as np
 import torch
 from torch import nn
 import torch.nn.functional as F
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 
 def set_threads(n: int | None = None) -> int:
@@ -86,3 +90,37 @@ class UNetLite(nn.Module):
 
 def param_count(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+_GREY = np.full((1, 3), 1.0 / (3 * 255.0), np.float32)
+
+
+def frame_maps(rgb: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The frame's intensity (the mean of its channels, 0..1) and height above the table
+    (median depth, in 5 cm units; 0 where depth is unknown), both float32. cv2 averages the
+    channels about 10x faster than numpy's mean over the last axis."""
+    grey = cv2.transform(rgb.astype(np.float32), _GREY)
+    valid = depth > 0
+    table = float(np.median(depth[valid])) if valid.any() else 0.0
+    height = np.where(valid, (table - depth) / np.float32(0.05), np.float32(0.0)).astype(np.float32)
+    return grey, height
+
+
+def for_inference(model: nn.Module) -> nn.Module:
+    """An eval-mode copy for serving: every BatchNorm folded into the convolution before it and
+    the weights in channels-last order; 1.4x faster on one CPU thread (the detector, measured
+    in bench/perception_speed.py), outputs equal to about 1e-5. Feed it `channels_last(x)`."""
+    model = copy.deepcopy(model).eval()
+    for seq in [m for m in model.modules() if isinstance(m, nn.Sequential)]:
+        names = list(seq._modules)
+        for a, b in zip(names, names[1:]):
+            conv, bn = seq._modules[a], seq._modules[b]
+            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                seq._modules[a], seq._modules[b] = fuse_conv_bn_eval(conv, bn), nn.Identity()
+    return model.to(memory_format=torch.channels_last)
+
+
+def channels_last(x: np.ndarray) -> torch.Tensor:
+    """A C x H x W (or N x C x H x W) float32 array as a batch in channels-last order."""
+    t = torch.from_numpy(x)
+    return (t[None] if t.ndim == 3 else t).contiguous(memory_format=torch.channels_last)
