@@ -13,7 +13,7 @@ import pytest
 import schemas as s
 from services.cagepinch import model as C
 from services.detection import model as D
-from services.detection.boxes import iou
+from services.detection.boxes import NMS_IOU, iou, suppress_overlaps
 from tests.conftest import PY, spawn, stop, wait_services
 
 pytestmark = pytest.mark.skipif(not (D.WEIGHTS.exists() and C.WEIGHTS.exists()), reason="no shipped weights")
@@ -76,13 +76,29 @@ def test_knot_scores_are_the_verifiers(heldout_scenes):
     got = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
     assert sorted(round(float(w), 6) for w in want) != sorted(round(float(detector.calib("knot", r)), 6) for _, r in cands)
     assert {b.score for b in got} <= {round(float(w), 6) for w in want}
-    assert all(iou(a.box, b.box) <= V.NMS_IOU for i, a in enumerate(got) for b in got[i + 1:])
+    assert all(iou(a.box, b.box) <= NMS_IOU for i, a in enumerate(got) for b in got[i + 1:])
     again = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
     assert again == got
 
 
+def test_default_knot_boxes_are_one_per_knot_and_scored_by_the_calibration(heldout_scenes):
+    """Without the verifier, the knot boxes are the network's own, the weaker of two
+    overlapping ones dropped (as the calibration saw them), each scored by the calibration."""
+    from services.detection.__main__ import Detector
+
+    detector = Detector()
+    frame, _, _ = heldout_scenes[3]
+    rgb, depth = frame.rgb.numpy(), frame.depth.numpy()
+    _, out = detector._forward(rgb, depth)
+    raw = detector._raw_knots(out, 0.0)
+    got = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
+    assert 1 <= len(got) < len(raw)
+    assert {b.score for b in got} <= {round(float(detector.calib("knot", r)), 6) for _, r in raw}
+    assert [b.score for b in got] == sorted((b.score for b in got), reverse=True)
+    assert all(iou(a.box, b.box) <= NMS_IOU for i, a in enumerate(got) for b in got[i + 1:])
+
+
 def test_overlapping_knot_boxes_keep_the_best():
-    from services.detection.verifier import suppress_overlaps
 
     boxes = [(0, 0, 10, 10), (1, 1, 11, 11), (30, 30, 40, 40), (0, 0, 10, 5)]
     # the second overlaps the first at IoU 0.68; the fourth overlaps the first at 0.5 and the

@@ -2,7 +2,8 @@
 
 Scores are calibrated probabilities (see services/detection/model.py); boxes below the
 operating threshold (the paper's 0.99, `--threshold`) are dropped, and so are knot boxes
-that a simple loop of cable fills (services/detection/knotfilter.py). With `--verifier`, a
+that a simple loop of cable fills and the weaker of two boxes on one knot
+(services/detection/knotfilter.py). With `--verifier`, a
 knot box's score is the knot verifier's (services/detection/verifier.py), a second network
 that looks at the box alone; off by default (see the README: it raised knot recall at 0.99
 on held-out states, but not the policy's results in the bench).
@@ -21,7 +22,8 @@ from schemas import messages as m
 from services.bus import run_service
 from services.detection import model as D
 from services.detection import verifier as V
-from services.detection.knotfilter import is_simple_loop
+from services.detection.boxes import suppress_overlaps
+from services.detection.knotfilter import is_simple_loop, kept_knots
 from services.nets import channels_last, for_inference, set_threads
 from services.tracing.tracer import cable_mask
 
@@ -54,8 +56,11 @@ class Detector:
         return x, self._knots(out, rgb)
 
     def _knots(self, out, rgb) -> list:
-        return self._not_loops(rgb, [(box, raw) for cls, box, raw in
-                                     D.decode(out, D.Calibration(), PROPOSAL_RAW, self.model.cfg.max_boxes) if cls == "knot"])
+        return self._not_loops(rgb, self._raw_knots(out, PROPOSAL_RAW))
+
+    def _raw_knots(self, out, floor: float) -> list:
+        """The network's knot boxes of raw score `floor` or more, as (box, raw score), best first."""
+        return [(box, raw) for cls, box, raw in D.decode(out, D.Calibration(), floor, self.model.cfg.max_boxes) if cls == "knot"]
 
     def _not_loops(self, rgb, boxes: list) -> list:
         """The (box, score) pairs of `boxes` that no simple loop fills (all, without the filter)."""
@@ -68,15 +73,17 @@ class Detector:
     def detect(self, rgb, depth, threshold: float | None = None) -> list[m.Box]:
         thr = self.threshold if threshold is None else threshold
         x, out = self._forward(rgb, depth)
-        found = D.decode(out, self.calib, thr, self.model.cfg.max_boxes)
-        if self.verifier is None:  # the detector's calibrated boxes; the loop filter only on those kept
-            knots = self._not_loops(rgb, [(box, sc) for cls, box, sc in found if cls == "knot"])
+        endpoints = [f for f in D.decode(out, self.calib, thr, self.model.cfg.max_boxes) if f[0] == "endpoint"]
+        if self.verifier is None:  # the detector's scores, calibrated on the knot boxes kept as here
+            raw = [(box, r) for box, r in self._raw_knots(out, 0.0) if self.calib("knot", r) >= thr]  # filter these only
+            kept = kept_knots(rgb, raw, self.loop_filter)
+            knots = list(zip([b for b, _ in kept], self.calib("knot", np.array([r for _, r in kept], float)).tolist()))
         else:  # every proposal scored by the verifier, as it was trained; one box per knot
             cands = self._knots(out, rgb)
             boxes = [b for b, _ in cands]
             scores = self.verifier.scores(x, boxes, [r for _, r in cands])
-            knots = [(boxes[i], float(scores[i])) for i in V.suppress_overlaps(boxes, scores) if scores[i] >= thr]
-        found = [f for f in found if f[0] == "endpoint"] + [("knot", box, sc) for box, sc in knots]
+            knots = [(boxes[i], float(scores[i])) for i in suppress_overlaps(boxes, scores) if scores[i] >= thr]
+        found = endpoints + [("knot", box, sc) for box, sc in knots]
         return [m.Box(cls=cls, box=tuple(round(float(v), 2) for v in box), score=round(score, 6)) for cls, box, score in found]
 
     def __call__(self, req: m.DetectRequest) -> m.DetectResult:

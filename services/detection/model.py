@@ -61,12 +61,15 @@ class Calibration:
     per class. Identity until fitted."""
 
     knots: dict[str, list[tuple[float, float]]] = field(default_factory=dict)  # class -> [(raw, p)]
+    _arrays: dict = field(default_factory=dict, repr=False, compare=False)  # class -> (pts, xs, ys), made once
 
     def __call__(self, cls: str, raw: np.ndarray) -> np.ndarray:
         pts = self.knots.get(cls)
         if not pts:
             return raw
-        xs, ys = np.array(pts, float).T
+        if self._arrays.get(cls, (None,))[0] is not pts:  # thousands of steps: converting them per call cost 0.4 ms
+            self._arrays[cls] = (pts, *np.array(pts, float).T)
+        _, xs, ys = self._arrays[cls]
         return np.interp(raw, xs, ys)
 
 

@@ -23,6 +23,7 @@ import torch.nn.functional as F
 
 from services.detection import model as D
 from services.detection.boxes import iou
+from services.detection.knotfilter import kept_knots
 from services.nets import set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
 from services.nets.training import step as train_step
@@ -211,12 +212,15 @@ def isotonic(raw: np.ndarray, y: np.ndarray) -> list[tuple[float, float]]:
 
 @torch.inference_mode()
 def predict_raw(model, samples) -> list[list]:
+    """The raw-scored boxes of each frame that the detection service keeps: every endpoint peak,
+    and the knot boxes `kept_knots` keeps (one per knot, none that a simple loop fills)."""
     identity = D.Calibration()
     out = []
     for s in samples:
         rgb, depth = read_frame(s)
-        o = model(torch.from_numpy(D.frame_input(rgb, depth))[None])
-        out.append(D.decode(o, identity, threshold=0.02, max_boxes=30))
+        found = D.decode(model(torch.from_numpy(D.frame_input(rgb, depth))[None]), identity, threshold=0.02, max_boxes=30)
+        knots = kept_knots(rgb, [(box, raw) for cls, box, raw in found if cls == "knot"])
+        out.append([f for f in found if f[0] == "endpoint"] + [("knot", box, raw) for box, raw in knots])
     return out
 
 
@@ -261,7 +265,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     train_s, val_s = split_held_out(load_split(data), load_split(val) if val else [], tuple(hold_out))
-    model = D.load(Path(init))[0] if init else D.CenterNetLite()  # continue from earlier weights
+    model, _, init_meta = D.load(Path(init)) if init else (D.CenterNetLite(), None, {})  # continue from earlier weights
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = cosine_with_warmup(opt, steps) if steps else None  # --steps 0 --init W: calibrate W again
     t0 = time.time()
@@ -284,6 +288,8 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     meta = {"init": init, "train_frames": len(train_s), "val_frames": len(val_s), "steps": steps, "batch": batch, "crop": crop,
             "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val,
             "hold_out": list(hold_out), "calibrated_on": calibrate_on, "calibration_frames": len(cal_s)}
+    if init and not steps:  # calibrated again: keep how the weights were trained
+        meta["trained"] = init_meta.get("trained", init_meta)
     D.save(model, calib, out, meta)
     log(json.dumps(meta, indent=2))
     return meta

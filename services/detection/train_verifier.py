@@ -23,7 +23,7 @@ import torch.nn.functional as F
 
 from services.detection import model as D
 from services.detection import verifier as V
-from services.detection.boxes import iou
+from services.detection.boxes import iou, suppress_overlaps
 from services.detection.train import MATCH_IOU, isotonic, load_split, read_frame
 from services.nets import set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
@@ -69,14 +69,14 @@ def propose(detector, samples: list[dict], rng: np.random.Generator, jitters: in
 
 
 def kept_and_true(score: np.ndarray, p: Proposals, suppress: bool = True) -> tuple[np.ndarray, np.ndarray]:
-    """What the detection service makes of scored proposals: which it keeps (V.suppress_overlaps
+    """What the detection service makes of scored proposals: which it keeps (suppress_overlaps
     in each frame, as with the verifier), and which of those are true: matched one to one to
     the frame's knots, best score first, as the detection eval does."""
     keep = np.zeros(len(score), bool)
     true = np.zeros(len(score), bool)
     for f, knots in enumerate(p.truth):
         idx = np.flatnonzero(p.frame == f)
-        kept = idx[V.suppress_overlaps([tuple(b) for b in p.boxes[idx]], score[idx])] if suppress else idx
+        kept = idx[suppress_overlaps([tuple(b) for b in p.boxes[idx]], score[idx])] if suppress else idx
         keep[kept] = True
         used: set[int] = set()
         for i in kept[np.argsort(-score[kept], kind="stable")]:

@@ -20,14 +20,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from services.detection.boxes import iou
 from services.detection.model import Calibration
 from services.nets import ConvBN, channels_last, for_inference
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "knot_verifier.pt"
 CROP = 64  # crop side in pixels, after scaling
 MARGIN = 1.4  # crop side / the box's longer side
-NMS_IOU = 0.4  # a knot box overlapping a better one this much is the same knot seen twice
 MIN_SIDE_PX = 32.0  # at 640 px width: small boxes are seen with some cable around them
 
 
@@ -64,17 +62,6 @@ def crop_of(x: np.ndarray, box: tuple[float, float, float, float], fill: tuple[f
         out.append(cv2.warpAffine(src, M, (CROP, CROP), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                   borderValue=v))
     return np.stack(out).astype(np.float32)
-
-
-def suppress_overlaps(boxes: list, scores: np.ndarray, max_iou: float = NMS_IOU) -> np.ndarray:
-    """Indices of the boxes kept, best first: each box that overlaps a better kept one by more
-    than `max_iou` is dropped. The detector often puts two peaks on one knot; the verifier,
-    which sees each box alone, scores both as knots."""
-    kept: list[int] = []
-    for i in np.argsort(-np.asarray(scores), kind="stable"):
-        if all(iou(boxes[i], boxes[j]) <= max_iou for j in kept):
-            kept.append(int(i))
-    return np.array(kept, int)
 
 
 class KnotVerifier(nn.Module):
