@@ -98,12 +98,14 @@ class StepOutcome:
     primitives: list[str] = field(default_factory=list)  # the command types executed
 
 
-class CannotLift(Exception):
-    """An arm reaches its grasp on the table but not the grasp lifted as a move must lift it."""
+class GraspUnusable(Exception):
+    """An endpoint's grasp its arm cannot use: out of its reach (`why` "out-of-reach"), or
+    reached on the table but not lifted as a move must lift it ("cannot-lift")."""
 
-    def __init__(self, arm: str, point: np.ndarray):
-        super().__init__(f"the {arm} arm cannot lift its grasp at {np.round(point, 3).tolist()}")
-        self.arm, self.point = arm, np.asarray(point, float)
+    def __init__(self, arm: str, point: np.ndarray, why: str):
+        super().__init__(f"the {arm} arm {'cannot reach' if why == 'out-of-reach' else 'cannot lift'} its grasp "
+                         f"at {np.round(point, 3).tolist()}")
+        self.arm, self.point, self.why = arm, np.asarray(point, float), why
 
 
 def centre(box) -> tuple[float, float]:
@@ -230,39 +232,39 @@ class Policy:
             sep -= 0.05
         return self._outcome(d, [r])
 
-    def _endpoint_grasps(self, frame, ends) -> tuple[np.ndarray, np.ndarray] | None:
+    def _endpoint_grasps(self, frame, ends) -> tuple[np.ndarray, np.ndarray]:
         """Grasp points slightly down the cable from each endpoint (endpoint-mode traces),
-        left arm for the left one; None when an arm cannot reach its point. Raises CannotLift
-        when both arms reach their points but one cannot lift its point as a Reidemeister move
-        must (the motion service would refuse the move)."""
+        left arm for the left one. Raises GraspUnusable when an arm cannot reach its point, or
+        cannot lift it as a Reidemeister move must (the motion service would refuse the move)."""
         pts = []
         for e in ends:
             t = self.cell.trace(frame, centre(e.box), "endpoint", [])
             uv = t.paths[t.best][-1] if t.paths and t.best >= 0 else centre(e.box)
             pts.append(np.array(pixels.grasp_point(frame, uv, snap_radius_px(frame))))
         left, right = sorted(pts, key=lambda p: p[0])
-        if not (reachable("left", left) and reachable("right", right)):
-            return None
+        for arm, p in (("left", left), ("right", right)):
+            if not reachable(arm, p):
+                raise GraspUnusable(arm, p, "out-of-reach")
         for arm, p in (("left", left), ("right", right)):
             if not reachable(arm, np.array([p[0], p[1], MIN_LIFT_Z])):
-                raise CannotLift(arm, p)
+                raise GraspUnusable(arm, p, "cannot-lift")
         return left, right
 
     def _reidemeister(self, frame, ends, branch, detail, **unc) -> StepOutcome:
         try:
             g = self._endpoint_grasps(frame, ends)
-        except CannotLift as e:
-            return self._pull_in(frame, branch.split(":")[0] + ":endpoint-cannot-lift:exposure", e, detail, **unc)
-        if g is None:
-            return self._expose(frame, branch.split(":")[0] + ":endpoint-out-of-reach:exposure", detail, **unc)
+        except GraspUnusable as e:
+            return self._pull_in(frame, f"{branch.split(':')[0]}:endpoint-{e.why}:exposure", e, detail, **unc)
         cmd = m.ReidemeisterMove(id="", left_grasp=tuple(g[0]), right_grasp=tuple(g[1]),
                                  lift_m=self.cfg.reidemeister_lift_m, spread_m=self.cfg.reidemeister_spread_m)
         return self._act(branch, cmd, detail, **unc)
 
-    def _pull_in(self, frame, branch, e: CannotLift, detail, **unc) -> StepOutcome:
-        """An endpoint's grasp at the edge of its arm's reach: pull the cable there (the
-        nearest point an arm can carry, within PULL_IN_RADIUS_M) in toward the middle, where
-        both arms can take it up."""
+    def _pull_in(self, frame, branch, e: GraspUnusable, detail, **unc) -> StepOutcome:
+        """An endpoint's grasp beyond or at the edge of its arm's reach: pull the cable there
+        (the nearest point an arm can carry, within PULL_IN_RADIUS_M) in toward the middle,
+        where both arms can take it up. A pull of some other stretch of cable leaving the
+        workspace (the boundary exposure, the fallback) can leave the end where it was: a
+        rollout repeated it 49 times."""
         _, W = pixels.cable_world_points(frame)
         near = W[np.linalg.norm(W[:, :2] - e.point[:2], axis=1) <= PULL_IN_RADIUS_M] if len(W) else W
         cmd = None
@@ -271,7 +273,7 @@ class Policy:
             if plan:
                 cmd = _exposure(g, plan)
                 break
-        return self._act(branch, cmd or self._boundary_exposure(frame), f"{detail}; the {e.arm} arm cannot lift its grasp", **unc)
+        return self._act(branch, cmd or self._boundary_exposure(frame), f"{detail}; {e}", **unc)
 
     def _verify(self, frame, ends, seen) -> StepOutcome:
         """The incremental Reidemeister move: the cable is looked at between stages (SGTM 2.0)
@@ -283,10 +285,8 @@ class Policy:
         self.edge_pulls = 0
         try:
             g = self._endpoint_grasps(frame, ends)
-        except CannotLift as e:
-            return self._pull_in(frame, "no-knot:endpoint-cannot-lift:exposure", e, seen)
-        if g is None:
-            return self._expose(frame, "no-knot:endpoint-out-of-reach:exposure", seen)
+        except GraspUnusable as e:
+            return self._pull_in(frame, f"no-knot:endpoint-{e.why}:exposure", e, seen)
         n = self.cfg.n_stages
         d = self._decide("no-knot:incremental-reidemeister", "IncrementalReidemeisterStage/1", seen)
         out = StepOutcome(d)

@@ -377,3 +377,19 @@ def test_an_end_its_arm_reaches_but_cannot_lift_is_pulled_in_first():
         g, t = np.array(cmd.grasp), np.array(cmd.target)
         assert np.linalg.norm(g[:2] - [0.25, 0.358]) < 0.12  # by the cable near that end, toward the middle
         assert np.linalg.norm(t[:2] - [0.0, 0.05]) < np.linalg.norm(g[:2] - [0.0, 0.05]) - 0.2
+
+
+def test_an_end_its_arm_cannot_reach_is_pulled_in_by_the_cable_near_it():
+    # the right end's grasp lies beyond the right arm's reach (0.57 m from its base); a pull of
+    # some other stretch of cable would leave it there: the cable near it is pulled in instead
+    far_right = [(0.30, 0.36), (0.22, 0.36), (0.0, 0.1), (-0.3, 0.1)]
+    ends = [box_at(0.30, 0.36, "endpoint"), box_at(-0.3, 0.1, "endpoint")]
+    for policy in ("sgtm2", "sgtm2-u"):
+        cell = ScriptedCell(synthetic_frame(far_right), [ends])
+        out = step(cell, policy)
+        assert out.decision.branch == "no-knot:endpoint-out-of-reach:exposure"
+        assert "the right arm cannot reach its grasp" in out.decision.detail
+        (cmd,) = cell.commands
+        g, t = np.array(cmd.grasp), np.array(cmd.target)
+        assert np.linalg.norm(g[:2] - [0.30, 0.36]) < 0.12  # by the cable near that end, toward the middle
+        assert np.linalg.norm(t[:2] - [0.0, 0.05]) < np.linalg.norm(g[:2] - [0.0, 0.05]) - 0.2

@@ -5,8 +5,7 @@ operating threshold (the paper's 0.99, `--threshold`) are dropped, and so are kn
 that a simple loop of cable fills and the weaker of two boxes on one knot
 (services/detection/knotfilter.py). With `--verifier`, a
 knot box's score is the knot verifier's (services/detection/verifier.py), a second network
-that looks at the box alone; off by default (see the README: it raised knot recall at 0.99
-on held-out states, but not the policy's results in the bench).
+that looks at the box alone; off by default (see the README).
 """
 
 from __future__ import annotations
@@ -23,9 +22,8 @@ from services.bus import run_service
 from services.detection import model as D
 from services.detection import verifier as V
 from services.detection.boxes import suppress_overlaps
-from services.detection.knotfilter import is_simple_loop, kept_knots
+from services.detection.knotfilter import kept_knots, not_loops
 from services.nets import channels_last, for_inference, set_threads
-from services.tracing.tracer import cable_mask
 
 OPERATING_THRESHOLD = 0.99
 PROPOSAL_RAW = 0.1  # the verifier sees knot boxes of this raw score or more (each costs time)
@@ -56,18 +54,12 @@ class Detector:
         return x, self._knots(out, rgb)
 
     def _knots(self, out, rgb) -> list:
-        return self._not_loops(rgb, self._raw_knots(out, PROPOSAL_RAW))
+        raw = self._raw_knots(out, PROPOSAL_RAW)
+        return not_loops(rgb, raw) if self.loop_filter else raw
 
     def _raw_knots(self, out, floor: float) -> list:
         """The network's knot boxes of raw score `floor` or more, as (box, raw score), best first."""
         return [(box, raw) for cls, box, raw in D.decode(out, D.Calibration(), floor, self.model.cfg.max_boxes) if cls == "knot"]
-
-    def _not_loops(self, rgb, boxes: list) -> list:
-        """The (box, score) pairs of `boxes` that no simple loop fills (all, without the filter)."""
-        if not self.loop_filter or not boxes:
-            return boxes
-        mask = cable_mask(rgb)  # once per frame, not per box
-        return [(box, sc) for box, sc in boxes if not is_simple_loop(rgb, box, mask)]
 
     @torch.inference_mode()
     def detect(self, rgb, depth, threshold: float | None = None) -> list[m.Box]:
@@ -96,7 +88,7 @@ class Detector:
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default=str(D.WEIGHTS))
     p.add_argument("--threshold", type=float, default=OPERATING_THRESHOLD, help="calibrated score threshold (the paper's 0.99)")
-    p.add_argument("--no-loop-filter", action="store_true", help="keep knot boxes that a simple loop fills")
+    p.add_argument("--no-loop-filter", action="store_true", help="keep knot boxes that a simple loop fills (the scores are calibrated with the filter on)")
     p.add_argument("--verifier", nargs="?", const=str(V.WEIGHTS), default=None, metavar="WEIGHTS",
                    help="score knot boxes by the knot verifier (`sgtm train verifier`; without WEIGHTS the shipped "
                         "ones); by default the detector's calibration scores them")

@@ -39,13 +39,18 @@ def is_simple_loop(rgb: np.ndarray, box: tuple[float, float, float, float], mask
     return len(holes) == 1 and holes[0] >= SIMPLE_LOOP_FILL * (x1 - x0) * (y1 - y0)
 
 
+def not_loops(rgb: np.ndarray, knots: list) -> list:
+    """The (box, score) pairs of `knots` that no simple loop fills."""
+    if not knots:
+        return knots
+    mask = cable_mask(rgb)  # once per frame, not per box
+    return [(b, s) for b, s in knots if not is_simple_loop(rgb, b, mask)]
+
+
 def kept_knots(rgb: np.ndarray, knots: list, loop_filter: bool = True) -> list:
     """Of a frame's (box, score) knot pairs, those the detector keeps, best first: one box per
     knot (`suppress_overlaps`) and none that a simple loop fills. The detector's scores are
     calibrated on the boxes kept so (services/detection/train.py), so that a score is the
     share of such boxes that are true, and is applied to the same."""
     kept = [knots[i] for i in suppress_overlaps([b for b, _ in knots], [s for _, s in knots])]
-    if not loop_filter or not kept:
-        return kept
-    mask = cable_mask(rgb)  # once per frame, not per box
-    return [(b, s) for b, s in kept if not is_simple_loop(rgb, b, mask)]
+    return not_loops(rgb, kept) if loop_filter else kept
