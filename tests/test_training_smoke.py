@@ -53,7 +53,15 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
                         "--batch", "2", "--crop", "128", "--out", str(det)], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
     model, calib, meta = D.load(det)
-    assert meta["steps"] == 2 and "val_at_0.99" in meta
+    assert meta["steps"] == 2 and "val_at_0.99" in meta and not meta["calibrated_on_kept_boxes"]
+    # calibrated again, on the knot boxes the service keeps: how the weights were trained is kept
+    again = tmp_path / "det_kept.pt"
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "detection", "--data", str(tiny_data), "--steps", "0",
+                        "--init", str(det), "--calibrate-kept", "--out", str(again)], cwd=REPO, capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr
+    meta2 = D.load(again)[2]
+    assert meta2["calibrated_on_kept_boxes"] and meta2["steps"] == 0 and meta2["trained"]["steps"] == 2
     cp = tmp_path / "cp.pt"
     p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "cagepinch", "--data", str(tiny_data), "--steps", "1",
                         "--batch", "2", "--members", "2", "--out", str(cp)], cwd=REPO, capture_output=True, text=True, timeout=600)

@@ -66,7 +66,7 @@ class Detector:
         thr = self.threshold if threshold is None else threshold
         x, out = self._forward(rgb, depth)
         endpoints = [f for f in D.decode(out, self.calib, thr, self.model.cfg.max_boxes) if f[0] == "endpoint"]
-        if self.verifier is None:  # the detector's scores, calibrated on the knot boxes kept as here
+        if self.verifier is None:  # the detector's calibrated scores; one box per knot, no simple loops
             raw = [(box, r) for box, r in self._raw_knots(out, 0.0) if self.calib("knot", r) >= thr]  # filter these only
             kept = kept_knots(rgb, raw, self.loop_filter)
             knots = list(zip([b for b, _ in kept], self.calib("knot", np.array([r for _, r in kept], float)).tolist()))

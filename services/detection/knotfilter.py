@@ -49,8 +49,7 @@ def not_loops(rgb: np.ndarray, knots: list) -> list:
 
 def kept_knots(rgb: np.ndarray, knots: list, loop_filter: bool = True) -> list:
     """Of a frame's (box, score) knot pairs, those the detector keeps, best first: one box per
-    knot (`suppress_overlaps`) and none that a simple loop fills. The detector's scores are
-    calibrated on the boxes kept so (services/detection/train.py), so that a score is the
-    share of such boxes that are true, and is applied to the same."""
+    knot (`suppress_overlaps`) and none that a simple loop fills (`sgtm train detection
+    --calibrate-kept` calibrates the scores on the boxes kept so)."""
     kept = [knots[i] for i in suppress_overlaps([b for b, _ in knots], [s for _, s in knots])]
     return not_loops(rgb, kept) if loop_filter else kept

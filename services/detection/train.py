@@ -211,16 +211,18 @@ def isotonic(raw: np.ndarray, y: np.ndarray) -> list[tuple[float, float]]:
 
 
 @torch.inference_mode()
-def predict_raw(model, samples) -> list[list]:
-    """The raw-scored boxes of each frame that the detection service keeps: every endpoint peak,
-    and the knot boxes `kept_knots` keeps (one per knot, none that a simple loop fills)."""
+def predict_raw(model, samples, kept: bool = False) -> list[list]:
+    """The raw-scored peaks of each frame; with `kept`, of the knot peaks only the boxes the
+    detection service keeps (`kept_knots`: one per knot, none that a simple loop fills)."""
     identity = D.Calibration()
     out = []
     for s in samples:
         rgb, depth = read_frame(s)
         found = D.decode(model(torch.from_numpy(D.frame_input(rgb, depth))[None]), identity, threshold=0.02, max_boxes=30)
-        knots = kept_knots(rgb, [(box, raw) for cls, box, raw in found if cls == "knot"])
-        out.append([f for f in found if f[0] == "endpoint"] + [("knot", box, raw) for box, raw in knots])
+        if kept:
+            knots = kept_knots(rgb, [(box, raw) for cls, box, raw in found if cls == "knot"])
+            found = [f for f in found if f[0] == "endpoint"] + [("knot", box, raw) for box, raw in knots]
+        out.append(found)
     return out
 
 
@@ -239,8 +241,8 @@ def evaluate(preds, samples, threshold: float) -> dict:
     return res
 
 
-def calibrate(model, val) -> tuple[D.Calibration, dict]:
-    preds = predict_raw(model, val)
+def calibrate(model, val, kept: bool = False) -> tuple[D.Calibration, dict]:
+    preds = predict_raw(model, val, kept)
     calib = D.Calibration()
     for cls in D.CLASSES:
         raw, y = [], []
@@ -260,7 +262,7 @@ def calibrate(model, val) -> tuple[D.Calibration, dict]:
 
 def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
           threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), calibrate_on: str = "all",
-          log=print) -> dict:
+          calibrate_kept: bool = False, log=print) -> dict:
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -284,10 +286,11 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     cal_s = val_s if calibrate_on == "all" else [s for s in val_s if s.get("after") != "rollout"]
     if not cal_s:
         raise FileNotFoundError(f"no held-out frames to calibrate on ({calibrate_on})")
-    calib, at99 = calibrate(model, cal_s)
+    calib, at99 = calibrate(model, cal_s, calibrate_kept)
     meta = {"init": init, "train_frames": len(train_s), "val_frames": len(val_s), "steps": steps, "batch": batch, "crop": crop,
             "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val,
-            "hold_out": list(hold_out), "calibrated_on": calibrate_on, "calibration_frames": len(cal_s)}
+            "hold_out": list(hold_out), "calibrated_on": calibrate_on, "calibration_frames": len(cal_s),
+            "calibrated_on_kept_boxes": calibrate_kept}
     if init and not steps:  # calibrated again: keep how the weights were trained
         meta["trained"] = init_meta.get("trained", init_meta)
     D.save(model, calib, out, meta)
@@ -302,12 +305,16 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibrate-on", choices=("all", "generated"), default="all",
                    help="held-out frames the scores are calibrated on: all, or only generated states "
                         "(initial and after random primitives, not those of recorded rollouts)")
+    p.add_argument("--calibrate-kept", action="store_true",
+                   help="calibrate the knot scores on the boxes the service keeps (one per knot, no simple loops), not on "
+                        "every peak: knot recall at 0.99 on held-out states 0.886 -> 0.924, but not the shipped "
+                        "calibration (the policy's DONE settings were tuned on the default; see the README)")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
-              args.init, args.hold_out, args.calibrate_on)
+              args.init, args.hold_out, args.calibrate_on, args.calibrate_kept)
     except FileNotFoundError as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2
