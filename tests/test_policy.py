@@ -363,33 +363,22 @@ def test_a_knot_only_the_traced_topology_sees_withholds_done_and_is_acted_on():
     assert step(cell, "sgtm2-u").done
 
 
-def test_an_end_its_arm_reaches_but_cannot_lift_is_pulled_in_first():
-    # the right end's grasp lies 0.558 m from the right arm's base: reachable on the table,
-    # not at the height a Reidemeister move lifts it to (the motion service would refuse)
-    far_right = [(0.298, 0.358), (0.2, 0.358), (0.0, 0.1), (-0.3, 0.1)]
-    ends = [box_at(0.298, 0.358, "endpoint"), box_at(-0.3, 0.1, "endpoint")]
+@pytest.mark.parametrize("end, why, says", [
+    # 0.558 m from the right arm's base: reachable on the table, not at the height a
+    # Reidemeister move lifts it to (the motion service would refuse)
+    ((0.298, 0.358), "cannot-lift", "the right arm cannot lift its grasp"),
+    # 0.57 m: beyond reach; a pull of some other stretch of cable would leave it there
+    ((0.30, 0.36), "out-of-reach", "the right arm cannot reach its grasp"),
+])
+def test_an_end_its_arm_cannot_use_is_pulled_in_by_the_cable_near_it(end, why, says):
+    far_right = [end, (end[0] - 0.08, end[1]), (0.0, 0.1), (-0.3, 0.1)]
+    ends = [box_at(*end, "endpoint"), box_at(-0.3, 0.1, "endpoint")]
     for policy in ("sgtm2", "sgtm2-u"):
         cell = ScriptedCell(synthetic_frame(far_right), [ends])
         out = step(cell, policy)
-        assert out.decision.branch == "no-knot:endpoint-cannot-lift:exposure"
-        assert "the right arm cannot lift its grasp" in out.decision.detail
+        assert out.decision.branch == f"no-knot:endpoint-{why}:exposure"
+        assert says in out.decision.detail
         (cmd,) = cell.commands
         g, t = np.array(cmd.grasp), np.array(cmd.target)
-        assert np.linalg.norm(g[:2] - [0.25, 0.358]) < 0.12  # by the cable near that end, toward the middle
-        assert np.linalg.norm(t[:2] - [0.0, 0.05]) < np.linalg.norm(g[:2] - [0.0, 0.05]) - 0.2
-
-
-def test_an_end_its_arm_cannot_reach_is_pulled_in_by_the_cable_near_it():
-    # the right end's grasp lies beyond the right arm's reach (0.57 m from its base); a pull of
-    # some other stretch of cable would leave it there: the cable near it is pulled in instead
-    far_right = [(0.30, 0.36), (0.22, 0.36), (0.0, 0.1), (-0.3, 0.1)]
-    ends = [box_at(0.30, 0.36, "endpoint"), box_at(-0.3, 0.1, "endpoint")]
-    for policy in ("sgtm2", "sgtm2-u"):
-        cell = ScriptedCell(synthetic_frame(far_right), [ends])
-        out = step(cell, policy)
-        assert out.decision.branch == "no-knot:endpoint-out-of-reach:exposure"
-        assert "the right arm cannot reach its grasp" in out.decision.detail
-        (cmd,) = cell.commands
-        g, t = np.array(cmd.grasp), np.array(cmd.target)
-        assert np.linalg.norm(g[:2] - [0.30, 0.36]) < 0.12  # by the cable near that end, toward the middle
+        assert np.linalg.norm(g[:2] - np.array(end)) < 0.12  # by the cable near that end, toward the middle
         assert np.linalg.norm(t[:2] - [0.0, 0.05]) < np.linalg.norm(g[:2] - [0.0, 0.05]) - 0.2
