@@ -67,9 +67,10 @@ class Detector:
         x, out = self._forward(rgb, depth)
         endpoints = [f for f in D.decode(out, self.calib, thr, self.model.cfg.max_boxes) if f[0] == "endpoint"]
         if self.verifier is None:  # the detector's calibrated scores; one box per knot, no simple loops
-            raw = [(box, r) for box, r in self._raw_knots(out, 0.0) if self.calib("knot", r) >= thr]  # filter these only
-            kept = kept_knots(rgb, raw, self.loop_filter)
-            knots = list(zip([b for b, _ in kept], self.calib("knot", np.array([r for _, r in kept], float)).tolist()))
+            cands = self._raw_knots(out, 0.0)
+            scores = self.calib("knot", np.array([r for _, r in cands], float))
+            # the loop filter on those above the threshold only; the calibration keeps the raw order
+            knots = kept_knots(rgb, [(b, float(sc)) for (b, _), sc in zip(cands, scores) if sc >= thr], self.loop_filter)
         else:  # every proposal scored by the verifier, as it was trained; one box per knot
             cands = self._knots(out, rgb)
             boxes = [b for b, _ in cands]
@@ -88,7 +89,7 @@ class Detector:
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default=str(D.WEIGHTS))
     p.add_argument("--threshold", type=float, default=OPERATING_THRESHOLD, help="calibrated score threshold (the paper's 0.99)")
-    p.add_argument("--no-loop-filter", action="store_true", help="keep knot boxes that a simple loop fills (the scores are calibrated with the filter on)")
+    p.add_argument("--no-loop-filter", action="store_true", help="keep knot boxes that a simple loop fills")
     p.add_argument("--verifier", nargs="?", const=str(V.WEIGHTS), default=None, metavar="WEIGHTS",
                    help="score knot boxes by the knot verifier (`sgtm train verifier`; without WEIGHTS the shipped "
                         "ones); by default the detector's calibration scores them")
