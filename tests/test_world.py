@@ -97,6 +97,16 @@ def test_layout_is_flat_and_separated():
     assert GT.count_knots(P).count == 2
 
 
+def test_a_series_too_long_for_the_cable_is_laid_again():
+    """Tier 3, seed 1000044: the first two tries ran the last knot off the cable's end (2
+    knots, closures disagreeing, before any physics ran); the layout takes the next try
+    that holds all three knots."""
+    lay = K.layout(3, 1_000_044)
+    kc = GT.count_knots(lay.points)
+    assert lay.attempts == 3 and kc.count == 3 and kc.agreed
+    assert min(a for a, _ in lay.knot_vertex_ranges) > 0 and max(b for _, b in lay.knot_vertex_ranges) < M.N_VERT - 1
+
+
 def test_decoys_look_like_the_knots_and_are_none():
     """A decoy (training data only) is the knot's curve with every crossing descending: the
     same projection, within the strands' relaxing apart, and no knot."""

@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services import topology
+
 from . import geometry as G
 from .model import (CABLE_LENGTH, CABLE_RADIUS, N_VERT, SEG_LEN, TABLE_HALF_X, TABLE_HALF_Y,
                     TABLE_TOP_Z)
@@ -414,6 +416,8 @@ def layout(tier: int, seed: int, max_attempts: int = 200, decoys: tuple[int, ...
         if not ok:
             continue
         rest = total - G.arclength(walker.pts)[-1]
+        if rest <= 0:  # the knots took the whole cable: no tail is left after the last one
+            continue
         n0 = len(walker.pts)
         if walker.walk(walker.pts[-1], h, rest) is None:
             continue
@@ -438,6 +442,12 @@ def layout(tier: int, seed: int, max_attempts: int = 200, decoys: tuple[int, ...
         pts = relax(pts)
         dmin = G.min_nonadjacent_distance(pts, min_gap=3)
         if dmin < 3.0 * CABLE_RADIUS:
+            continue
+        # the knots must be there before any physics runs: a series too long for the cable
+        # runs its last knot off the cable's end, which leaves no knot (tier 3, 1000044 and
+        # 1000057 did; every closure must count the knots laid, decoys none)
+        laid = topology.count_knots(pts)
+        if laid.count != sum(not k.decoy for k in specs) or not laid.agreed:
             continue
         # alternate which end the series is measured from, evenly over seeds
         if (seed // 8) % 2 == 1:
