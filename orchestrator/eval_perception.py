@@ -297,12 +297,25 @@ def start_services(endpoint: str, cell: str, extra: dict[str, list[str]]) -> lis
     return procs
 
 
+def world_version() -> str:
+    """A digest of the code that makes the states and their ground truth (the world package and
+    the knot invariant): states cached by other code are other states."""
+    import hashlib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent / "services"
+    h = hashlib.sha1()
+    for f in sorted((root / "world").glob("*.py")) + [root / "topology.py"]:
+        h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()[:12]
+
+
 def cached_scenes(path: str | None, n: int, seed: int, width: int, height: int) -> list[Scene]:
     """make_scenes, kept in `path` (a pickle this command wrote) and read back when it was made
-    with the same n, seed and frame size."""
+    with the same n, seed and frame size by the same world code."""
     import pickle
 
-    key = {"n": n, "seed": seed, "width": width, "height": height}
+    key = {"n": n, "seed": seed, "width": width, "height": height, "world": world_version()}
     if path and os.path.exists(path):
         with open(path, "rb") as f:
             kept = pickle.load(f)

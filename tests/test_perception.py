@@ -108,6 +108,23 @@ def test_overlapping_knot_boxes_keep_the_best():
     assert suppress_overlaps([], np.array([])).tolist() == []
 
 
+def test_a_grown_detector_answers_as_the_one_it_grew_from():
+    """`sgtm train detection --add-stage`: the new deepest stage starts out silent, so training
+    starts from the old network's answers; then it is a network like any other."""
+    import torch
+
+    torch.manual_seed(0)
+    small = D.CenterNetLite(D.DetectorConfig(widths=(8, 16), stem_ch=4, dec_ch=8)).eval()
+    big = D.grown(small, 24)
+    assert big.cfg.widths == (8, 16, 24) and big.body.strides[-1] == 2 * small.body.strides[-1] and not big.training
+    x = torch.randn(1, 2, 96, 128)
+    with torch.no_grad():
+        a, b = small(x), big(x)
+        assert all(torch.equal(a[k], b[k]) for k in a)
+        big.body.lateral[-1].bias.fill_(0.1)  # once trained, the stage is heard
+        assert not torch.equal(big(x)["heat"], a["heat"])
+
+
 def test_cagepinch_points_lie_in_the_crop_and_are_deterministic(heldout_scenes):
     ens = C.load()
     frame, gt, px = heldout_scenes[0]

@@ -62,6 +62,14 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     assert p.returncode == 0, p.stderr
     meta2 = D.load(again)[2]
     assert meta2["calibrated_on_kept_boxes"] and meta2["steps"] == 0 and meta2["trained"]["steps"] == 2
+    # grown by a stage and trained on
+    grown = tmp_path / "det_grown.pt"
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "detection", "--data", str(tiny_data), "--steps", "1",
+                        "--batch", "2", "--crop", "128", "--init", str(det), "--add-stage", "32", "--out", str(grown)],
+                       cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    model3, _, meta3 = D.load(grown)
+    assert model3.cfg.widths == tuple(model.cfg.widths) + (32,) and meta3["added_stage"] == 32 and meta3["init_meta"]["steps"] == 2
     cp = tmp_path / "cp.pt"
     p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "cagepinch", "--data", str(tiny_data), "--steps", "1",
                         "--batch", "2", "--members", "2", "--out", str(cp)], cwd=REPO, capture_output=True, text=True, timeout=600)

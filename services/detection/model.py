@@ -27,7 +27,7 @@ WEIGHTS = Path(__file__).resolve().parent / "weights" / "detector.pt"
 
 @dataclass
 class DetectorConfig:
-    widths: tuple[int, ...] = (24, 48, 96)
+    widths: tuple[int, ...] = (24, 48, 96, 128)  # strides 4, 8, 16, 32 (after the stride-2 stem)
     stem_ch: int = 12
     dec_ch: int = 24
     max_boxes: int = 20
@@ -96,6 +96,22 @@ def decode(out: dict[str, torch.Tensor], calib: Calibration, threshold: float, m
             w, h = float(size[0, y, x]), float(size[1, y, x])
             boxes.append((cls, (cu - w / 2, cv - h / 2, cu + w / 2, cv + h / 2), float(score[k])))
     return boxes
+
+
+def grown(model: CenterNetLite, width: int) -> CenterNetLite:
+    """`model` with one more stage of `width` channels at twice its deepest stride. The new
+    stage's lateral starts at zero, so the grown network answers exactly as `model` did until
+    training moves it: a warm start for a larger receptive field (a stride-32 stage sees about
+    twice as far as the stride-16 one; the loose knots the shipped weights missed were 60-80 px)."""
+    cfg = DetectorConfig(**{**model.cfg.__dict__, "widths": tuple(model.cfg.widths) + (int(width),)})
+    out = CenterNetLite(cfg)
+    missing, unexpected = out.load_state_dict(model.state_dict(), strict=False)
+    if unexpected or not all(k.startswith((f"body.stages.{len(cfg.widths) - 1}.", f"body.lateral.{len(cfg.widths) - 1}."))
+                             for k in missing):
+        raise ValueError(f"cannot grow this network: {unexpected or missing}")
+    nn.init.zeros_(out.body.lateral[-1].weight)
+    nn.init.zeros_(out.body.lateral[-1].bias)
+    return out.train(model.training)
 
 
 def save(model: CenterNetLite, calib: Calibration, path: Path, meta: dict) -> None:

@@ -262,12 +262,14 @@ def calibrate(model, val, kept: bool = False) -> tuple[D.Calibration, dict]:
 
 def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
           threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), calibrate_on: str = "all",
-          calibrate_kept: bool = False, log=print) -> dict:
+          calibrate_kept: bool = False, add_stage: int = 0, log=print) -> dict:
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     train_s, val_s = split_held_out(load_split(data), load_split(val) if val else [], tuple(hold_out))
     model, _, init_meta = D.load(Path(init)) if init else (D.CenterNetLite(), None, {})  # continue from earlier weights
+    if add_stage:
+        model = D.grown(model, add_stage)
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = cosine_with_warmup(opt, steps) if steps else None  # --steps 0 --init W: calibrate W again
     t0 = time.time()
@@ -290,9 +292,11 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     meta = {"init": init, "train_frames": len(train_s), "val_frames": len(val_s), "steps": steps, "batch": batch, "crop": crop,
             "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val,
             "hold_out": list(hold_out), "calibrated_on": calibrate_on, "calibration_frames": len(cal_s),
-            "calibrated_on_kept_boxes": calibrate_kept}
+            "calibrated_on_kept_boxes": calibrate_kept, "added_stage": add_stage or None, "widths": list(model.cfg.widths)}
     if init and not steps:  # calibrated again: keep how the weights were trained
         meta["trained"] = init_meta.get("trained", init_meta)
+    elif init:  # trained on: keep how the weights it started from were made
+        meta["init_meta"] = init_meta
     D.save(model, calib, out, meta)
     log(json.dumps(meta, indent=2))
     return meta
@@ -309,13 +313,20 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="calibrate the knot scores on the boxes the service keeps (one per knot, no simple loops), not on "
                         "every peak: knot recall at 0.99 on held-out states 0.886 -> 0.924, but not the shipped "
                         "calibration (the policy's DONE settings were tuned on the default; see the README)")
+    p.add_argument("--add-stage", type=int, default=0, metavar="WIDTH",
+                   help="grow the --init network by one stage of WIDTH channels at twice its deepest stride before "
+                        "training (its lateral starts at zero: the same answers until trained; the shipped weights "
+                        "were grown from three stages to four so)")
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.add_stage and not args.init:
+        print("sgtm train detection: --add-stage grows the weights given by --init", file=sys.stderr)
+        return 2
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
-              args.init, args.hold_out, args.calibrate_on, args.calibrate_kept)
-    except FileNotFoundError as e:
+              args.init, args.hold_out, args.calibrate_on, args.calibrate_kept, args.add_stage)
+    except (FileNotFoundError, ValueError) as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2
     return 0

@@ -338,6 +338,9 @@ def relax(points: np.ndarray, target: float = 3.3 * CABLE_RADIUS, iters: int = 3
     return v
 
 
+RELAY_TRIES = 10  # tries after the first that fits for one that holds every knot it lays
+
+
 def layout(tier: int, seed: int, max_attempts: int = 200, decoys: tuple[int, ...] = ()) -> Layout:
     """The flat knotted centre line of (tier, seed): N_VERT points, vertex 0 = endpoint 0.
 
@@ -352,6 +355,7 @@ def layout(tier: int, seed: int, max_attempts: int = 200, decoys: tuple[int, ...
     tmpls = [knot_template(k.type, k.diameter) for k in specs]
     klen = [G.arclength(t[0])[-1] for t in tmpls]
     total = CABLE_LENGTH + 0.05
+    first_laid = None  # the first try that fits, if none holds every knot
     for attempt in range(1, max_attempts + 1):
         gaps = rng.uniform(0.10, 0.30, size=max(0, len(specs) - 1))
         room = CABLE_LENGTH - 0.30 - sum(klen)       # at least 15 cm of tail at each end
@@ -443,16 +447,23 @@ def layout(tier: int, seed: int, max_attempts: int = 200, decoys: tuple[int, ...
         dmin = G.min_nonadjacent_distance(pts, min_gap=3)
         if dmin < 3.0 * CABLE_RADIUS:
             continue
-        # the knots must be there before any physics runs: a series too long for the cable
-        # runs its last knot off the cable's end, which leaves no knot (tier 3, 1000044 and
-        # 1000057 did; every closure must count the knots laid, decoys none)
-        laid = topology.count_knots(pts)
-        if laid.count != sum(not k.decoy for k in specs) or not laid.agreed:
-            continue
         # alternate which end the series is measured from, evenly over seeds
         if (seed // 8) % 2 == 1:
-            pts = pts[::-1].copy()
-            ranges = [(N_VERT - 1 - b, N_VERT - 1 - a) for a, b in ranges][::-1]
-            specs = specs[::-1]
-        return Layout(np.ascontiguousarray(pts), specs, ranges, attempt)
+            lay = Layout(np.ascontiguousarray(pts[::-1]), specs[::-1],
+                         [(N_VERT - 1 - b, N_VERT - 1 - a) for a, b in ranges][::-1], attempt)
+        else:
+            lay = Layout(np.ascontiguousarray(pts), specs, ranges, attempt)
+        # the knots must be there before any physics runs: every closure must count the knots
+        # laid (decoys none). A series too long for the cable ran its last knot off the end
+        # (tier 3, 1000044 and 1000057: 2 knots); those are laid again.
+        laid = topology.count_knots(pts)
+        if laid.count == sum(not k.decoy for k in specs) and laid.agreed:
+            return lay
+        first_laid = first_laid or lay
+        if attempt - first_laid.attempts >= RELAY_TRIES:
+            break
+    if first_laid is not None:
+        # every try lost a knot (tier 3, 1000197: its 6 cm dense overhand, each time): the
+        # first, as before this check; its ground truth counts what is there
+        return first_laid
     raise RuntimeError(f"no layout for tier {tier} seed {seed} in {max_attempts} attempts")
