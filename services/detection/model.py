@@ -102,7 +102,8 @@ def grown(model: CenterNetLite, width: int) -> CenterNetLite:
     """`model` with one more stage of `width` channels at twice its deepest stride. The new
     stage's lateral starts at zero, so the grown network answers exactly as `model` did until
     training moves it: a warm start for a larger receptive field (a stride-32 stage sees about
-    twice as far as the stride-16 one; the loose knots the shipped weights missed were 60-80 px)."""
+    twice as far as the stride-16 one; the loose knots the three-stage detector missed were
+    60-80 px boxes). The shipped detector was grown so, from three stages to four."""
     cfg = DetectorConfig(**{**model.cfg.__dict__, "widths": tuple(model.cfg.widths) + (int(width),)})
     out = CenterNetLite(cfg)
     missing, unexpected = out.load_state_dict(model.state_dict(), strict=False)

@@ -311,8 +311,8 @@ def add_args(p: argparse.ArgumentParser) -> None:
                         "(initial and after random primitives, not those of recorded rollouts)")
     p.add_argument("--calibrate-kept", action="store_true",
                    help="calibrate the knot scores on the boxes the service keeps (one per knot, no simple loops), not on "
-                        "every peak: knot recall at 0.99 on held-out states 0.886 -> 0.924, but not the shipped "
-                        "calibration (the policy's DONE settings were tuned on the default; see the README)")
+                        "every peak (on the earlier three-stage detector, held-out knot recall at 0.99 0.886 -> 0.924; "
+                        "on the shipped one, the same as the default's; see the README)")
     p.add_argument("--add-stage", type=int, default=0, metavar="WIDTH",
                    help="grow the --init network by one stage of WIDTH channels at twice its deepest stride before "
                         "training (its lateral starts at zero: the same answers until trained; the shipped weights "

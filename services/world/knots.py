@@ -459,7 +459,8 @@ def layout(tier: int, seed: int, max_attempts: int = 200, decoys: tuple[int, ...
         laid = topology.count_knots(pts)
         if laid.count == sum(not k.decoy for k in specs) and laid.agreed:
             return lay
-        first_laid = first_laid or lay
+        if first_laid is None:
+            first_laid = lay
         if attempt - first_laid.attempts >= RELAY_TRIES:
             break
     if first_laid is not None:
