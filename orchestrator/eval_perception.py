@@ -298,14 +298,15 @@ def start_services(endpoint: str, cell: str, extra: dict[str, list[str]]) -> lis
 
 
 def world_version() -> str:
-    """A digest of the code that makes the states and their ground truth (the world package and
-    the knot invariant): states cached by other code are other states."""
+    """A digest of the code that makes the states and their ground truth (the world package, the
+    primitives the states are moved by, and the knot invariant): states cached by other code
+    are other states."""
     import hashlib
     from pathlib import Path
 
     root = Path(__file__).resolve().parent.parent / "services"
     h = hashlib.sha1()
-    for f in sorted((root / "world").glob("*.py")) + [root / "topology.py"]:
+    for f in sorted((root / "world").glob("*.py")) + sorted((root / "motion").glob("*.py")) + [root / "topology.py"]:
         h.update(f.name.encode() + f.read_bytes())
     return h.hexdigest()[:12]
 

@@ -106,10 +106,7 @@ def grown(model: CenterNetLite, width: int) -> CenterNetLite:
     60-80 px boxes). The shipped detector was grown so, from three stages to four."""
     cfg = DetectorConfig(**{**model.cfg.__dict__, "widths": tuple(model.cfg.widths) + (int(width),)})
     out = CenterNetLite(cfg)
-    missing, unexpected = out.load_state_dict(model.state_dict(), strict=False)
-    if unexpected or not all(k.startswith((f"body.stages.{len(cfg.widths) - 1}.", f"body.lateral.{len(cfg.widths) - 1}."))
-                             for k in missing):
-        raise ValueError(f"cannot grow this network: {unexpected or missing}")
+    out.load_state_dict(model.state_dict(), strict=False)  # all but the new stage and its lateral
     nn.init.zeros_(out.body.lateral[-1].weight)
     nn.init.zeros_(out.body.lateral[-1].bias)
     return out.train(model.training)

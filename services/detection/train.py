@@ -326,7 +326,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
               args.init, args.hold_out, args.calibrate_on, args.calibrate_kept, args.add_stage)
-    except (FileNotFoundError, ValueError) as e:
+    except FileNotFoundError as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2
     return 0
