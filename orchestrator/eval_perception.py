@@ -34,6 +34,7 @@ from services.robot import pairing_reaches
 EVAL_SEED_START = 1_000_000
 ENDPOINT_MATCH_PX = 10.0
 KNOT_IOU = 0.5
+SCENES_DRAW = 2  # how make_scene draws a state from (seed, i); 2: a random stream per state
 ENDPOINT_TRACE_OK_PX = 6.0
 
 
@@ -48,36 +49,68 @@ class Scene:
     state: dict
 
 
-def make_scenes(n: int, seed: int, width: int, height: int, during: float = 0.5):
-    """`n` held-out states: initial states of every tier and, for a share `during`, the state
-    after one random primitive (as met during untangling)."""
-    from tqdm import tqdm
+_WORKER: dict = {}
 
+
+def _scene_worker_init(width: int, height: int) -> None:
+    from services.world.camera import Camera
+    from services.world.world import World
+
+    _WORKER["world"] = World()
+    _WORKER["camera"] = Camera(_WORKER["world"], width, height)
+
+
+def make_scene(args: tuple) -> Scene:
+    """Held-out state `i` of the series from `seed`: a pure function of (seed, i), so that
+    workers can make the states in any order."""
     from services.motion.primitives import execute
     from services.sensing.__main__ import frame_message
     from services.world import truth as T
-    from services.world.camera import Camera
     from services.world.datagen import random_primitive
-    from services.world.world import World
+
+    i, seed, during = args
+    world, cam = _WORKER["world"], _WORKER["camera"]
+    width, height = cam.width, cam.height
+    rng = np.random.default_rng([seed, 11, i])
+    tier, s = i % 3 + 1, seed + i
+    world.reset(tier, s)
+    if rng.random() < during:
+        execute(world, random_primitive(world, T.analyse(world.cable_points()), rng))
+    P = world.cable_points()
+    tr = T.analyse(P)
+    gt = T.ground_truth(P, project=cam.project, image_size=(width, height), truth=tr)
+    f = cam.render(seed=s)
+    return Scene(tier, s, frame_message(i, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco"),
+                 gt, tr, cam.project(P), world.get_state())
+
+
+def make_scenes(n: int, seed: int, width: int, height: int, during: float = 0.5, jobs: int = 1) -> list[Scene]:
+    """`n` held-out states: initial states of every tier and, for a share `during`, the state
+    after one random primitive (as met during untangling); made by `jobs` spawned workers."""
+    import multiprocessing as mp
+
+    from tqdm import tqdm
 
     if seed < EVAL_SEED_START:
         raise ValueError(f"evaluation uses world seeds from {EVAL_SEED_START:,} up (below are training seeds)")
-    world = World()
-    cam = Camera(world, width, height)
-    rng = np.random.default_rng([seed, 11])
+    tasks = [(i, seed, during) for i in range(n)]
+    bar = tqdm(total=n, desc="held-out states", unit="state", file=sys.stderr)
     out = []
-    for i in tqdm(range(n), desc="held-out states", unit="state", file=sys.stderr):
-        tier, s = i % 3 + 1, seed + i
-        world.reset(tier, s)
-        if rng.random() < during:
-            execute(world, random_primitive(world, T.analyse(world.cable_points()), rng))
-        P = world.cable_points()
-        tr = T.analyse(P)
-        gt = T.ground_truth(P, project=cam.project, image_size=(width, height), truth=tr)
-        f = cam.render(seed=s)
-        out.append(Scene(tier, s, frame_message(i, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco"),
-                         gt, tr, cam.project(P), world.get_state()))
-    cam.close()
+    if jobs > 1:
+        with mp.get_context("spawn").Pool(jobs, _scene_worker_init, (width, height)) as pool:  # never fork MuJoCo/GL
+            for sc in pool.imap(make_scene, tasks):
+                out.append(sc)
+                bar.update()
+    else:
+        _scene_worker_init(width, height)
+        try:
+            for t in tasks:
+                out.append(make_scene(t))
+                bar.update()
+        finally:
+            _WORKER.pop("camera").close()
+            _WORKER.clear()
+    bar.close()
     return out
 
 
@@ -311,12 +344,12 @@ def world_version() -> str:
     return h.hexdigest()[:12]
 
 
-def cached_scenes(path: str | None, n: int, seed: int, width: int, height: int) -> list[Scene]:
+def cached_scenes(path: str | None, n: int, seed: int, width: int, height: int, jobs: int = 1) -> list[Scene]:
     """make_scenes, kept in `path` (a pickle this command wrote) and read back when it was made
     with the same n, seed and frame size by the same world code."""
     import pickle
 
-    key = {"n": n, "seed": seed, "width": width, "height": height, "world": world_version()}
+    key = {"n": n, "seed": seed, "width": width, "height": height, "world": world_version(), "draw": SCENES_DRAW}
     if path and os.path.exists(path):
         with open(path, "rb") as f:
             kept = pickle.load(f)
@@ -324,7 +357,7 @@ def cached_scenes(path: str | None, n: int, seed: int, width: int, height: int) 
             print(f"eval: {n} held-out states read from {path}", file=sys.stderr)
             return kept["scenes"]
         print(f"eval: {path} holds other states ({kept.get('key')}); making them again", file=sys.stderr)
-    scenes = make_scenes(n, seed, width, height)
+    scenes = make_scenes(n, seed, width, height, jobs=jobs)
     if path:
         tmp = f"{path}.tmp"
         with open(tmp, "wb") as f:
@@ -348,6 +381,8 @@ def add_parser(sub) -> None:
     q.add_argument("--scenes", default=None, metavar="FILE",
                    help="keep the held-out states in FILE and reuse them when n, seed and size match "
                         "(they do not depend on the weights, and making them is most of the time)")
+    q.add_argument("--jobs", type=int, default=1, help="spawned workers that make the held-out states (each state is "
+                   "a pure function of seed and index, so the states do not depend on it)")
     q.add_argument("--width", type=int, default=640)
     q.add_argument("--height", type=int, default=480)
 
@@ -358,7 +393,7 @@ def run(args) -> int:
     from services.bus import Bus
 
     try:
-        scenes = cached_scenes(args.scenes, args.n, args.seed, args.width, args.height)
+        scenes = cached_scenes(args.scenes, args.n, args.seed, args.width, args.height, args.jobs)
     except ValueError as e:
         print(f"sgtm eval perception: {e}", file=sys.stderr)
         return 2

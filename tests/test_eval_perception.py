@@ -1,0 +1,48 @@
+"""`sgtm eval perception` end to end on a few held-out states: the services on their own bus,
+the figures as JSON, the states it made kept and equal to the same states made again here."""
+
+from __future__ import annotations
+
+import json
+import pickle
+import subprocess
+
+import numpy as np
+
+from orchestrator import eval_perception as E
+from tests.conftest import PY, REPO
+
+KEYS = ("endpoint_precision", "endpoint_recall", "knot_precision", "knot_recall", "trace_certain_share",
+        "trace_certain_correct", "endpoint_trace_certain_share", "endpoint_trace_correct", "cage_px_error",
+        "pinch_px_error", "cagepinch_certain_share", "cagepinch_untie_rate", "oracle_untie_rate", "latency_ms")
+
+
+def test_eval_perception_smoke_and_states_are_a_pure_function_of_seed_and_index(tmp_path):
+    cache = tmp_path / "states.pkl"
+    out = subprocess.run([PY, "-m", "orchestrator.cli", "eval", "perception", "--n", "2", "--untie", "1", "--jobs", "2",
+                          "--scenes", str(cache), "--json"], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    d = json.loads(out.stdout.strip().splitlines()[-1])
+    assert all(k in d for k in KEYS), sorted(set(KEYS) - set(d))
+    assert set(d["latency_ms"]) == {"detection", "tracing", "cagepinch", "step"}
+    assert all(v > 0 for v in d["latency_ms"].values())
+    kept = pickle.loads(cache.read_bytes())["scenes"]
+    assert [(s.tier, s.seed) for s in kept] == [(1, 1_000_000), (2, 1_000_001)]
+    # every visible endpoint and every true knot of both states was counted
+    assert d["counts"]["endpoints"] == sum(sum(s.truth.endpoints_visible) for s in kept)
+    assert d["counts"]["knots"] == sum(len(s.truth.knot_list) for s in kept) >= 1
+    # the second state made alone, in this process, is the one the spawned workers made
+    E._scene_worker_init(640, 480)
+    try:
+        again = E.make_scene((1, 1_000_000, 0.5))
+    finally:
+        E._WORKER.pop("camera").close()
+        E._WORKER.clear()
+    assert np.array_equal(again.centerline_px, kept[1].centerline_px)
+    assert bytes(again.frame.rgb.data) == bytes(kept[1].frame.rgb.data)
+
+
+def test_eval_perception_refuses_training_seeds():
+    out = subprocess.run([PY, "-m", "orchestrator.cli", "eval", "perception", "--n", "2", "--seed", "5"], cwd=REPO,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "1,000,000" in out.stderr
