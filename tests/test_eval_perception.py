@@ -31,15 +31,16 @@ def test_eval_perception_smoke_and_states_are_a_pure_function_of_seed_and_index(
     # every visible endpoint and every true knot of both states was counted
     assert d["counts"]["endpoints"] == sum(sum(s.truth.endpoints_visible) for s in kept)
     assert d["counts"]["knots"] == sum(len(s.truth.knot_list) for s in kept) >= 1
-    # the second state made alone, in this process, is the one the spawned workers made
+    # both states made again here, one after the other in one world, are the ones the workers made
     E._scene_worker_init(640, 480)
     try:
-        again = E.make_scene((1, 1_000_000, 0.5))
+        again = [E.make_scene((i, 1_000_000, 0.5)) for i in range(2)]
     finally:
         E._WORKER.pop("camera").close()
         E._WORKER.clear()
-    assert np.array_equal(again.centerline_px, kept[1].centerline_px)
-    assert bytes(again.frame.rgb.data) == bytes(kept[1].frame.rgb.data)
+    for a, k in zip(again, kept):
+        assert np.array_equal(a.centerline_px, k.centerline_px)
+        assert bytes(a.frame.rgb.data) == bytes(k.frame.rgb.data)
 
 
 def test_eval_perception_refuses_training_seeds():

@@ -125,6 +125,28 @@ def test_a_grown_detector_answers_as_the_one_it_grew_from():
         assert not torch.equal(big(x)["heat"], a["heat"])
 
 
+def test_a_deepened_detector_answers_as_the_one_it_grew_from_and_loads_back(tmp_path):
+    """`sgtm train detection --add-blocks`: each new block starts as the identity; saved, the
+    weights load back into the deeper network they are."""
+    import torch
+
+    torch.manual_seed(0)
+    small = D.CenterNetLite(D.DetectorConfig(widths=(8, 16, 24), stem_ch=4, dec_ch=8)).eval()
+    deep = D.deepened(small, (16, 16, 8))
+    assert [len(st) for st in deep.body.stages] == [2, 3, 4] and deep.cfg.depths == (2, 3, 4)  # strides 4, 8, 16
+    x = torch.randn(1, 2, 96, 128)
+    with torch.no_grad():
+        a, b = small(x), deep(x)
+        assert all(torch.equal(a[k], b[k]) for k in a)
+        D.save(deep, D.Calibration(), tmp_path / "d.pt", {})
+        back, _, _ = D.load(tmp_path / "d.pt")
+        assert all(torch.equal(back(x)[k], b[k]) for k in b)
+        deep.body.stages[1][-1].b[1].weight.fill_(0.5)  # once trained, the block is heard
+        assert not torch.equal(deep(x)["heat"], a["heat"])
+    with pytest.raises(ValueError, match="stride 64"):
+        D.deepened(small, (64,))
+
+
 def test_cagepinch_points_lie_in_the_crop_and_are_deterministic(heldout_scenes):
     ens = C.load()
     frame, gt, px = heldout_scenes[0]

@@ -28,6 +28,7 @@ WEIGHTS = Path(__file__).resolve().parent / "weights" / "detector.pt"
 @dataclass
 class DetectorConfig:
     widths: tuple[int, ...] = (24, 48, 96, 128)  # strides 4, 8, 16, 32 (after the stride-2 stem)
+    depths: tuple[int, ...] = ()  # residual blocks per stage; 2 for each stage not given
     stem_ch: int = 12
     dec_ch: int = 24
     max_boxes: int = 20
@@ -43,7 +44,8 @@ class CenterNetLite(nn.Module):
     def __init__(self, cfg: DetectorConfig | None = None):
         super().__init__()
         self.cfg = cfg or DetectorConfig()
-        self.body = UNetLite(2, self.cfg.widths, out_stride=STRIDE, dec_ch=self.cfg.dec_ch, stem_ch=self.cfg.stem_ch)
+        self.body = UNetLite(2, self.cfg.widths, out_stride=STRIDE, dec_ch=self.cfg.dec_ch, stem_ch=self.cfg.stem_ch,
+                             depths=self.cfg.depths)
         c = self.body.out_channels
         self.heat = nn.Conv2d(c, len(CLASSES), 1)
         self.size = nn.Conv2d(c, 2, 1)  # log box width, height in pixels
@@ -109,6 +111,28 @@ def grown(model: CenterNetLite, width: int) -> CenterNetLite:
     out.load_state_dict(model.state_dict(), strict=False)  # all but the new stage and its lateral
     nn.init.zeros_(out.body.lateral[-1].weight)
     nn.init.zeros_(out.body.lateral[-1].bias)
+    return out.train(model.training)
+
+
+def deepened(model: CenterNetLite, strides: tuple[int, ...]) -> CenterNetLite:
+    """`model` with one more residual block at the end of the stage of each of `strides`
+    (counted from the input: 4, 8, 16, 32). A new block's last BatchNorm starts at zero, so it
+    passes its input through unchanged (the input is a ReLU's output) and the deepened network
+    answers exactly as `model` did until training moves it: more capacity where the context of
+    a whole knot is seen, at little cost (those stages have 1/16 and 1/64 of the pixels of the
+    stride-4 one)."""
+    body = model.body
+    depths = [len(st) for st in body.stages]
+    for s in strides:
+        if s not in body.strides:
+            raise ValueError(f"no stage at stride {s} (the stages are at strides {body.strides})")
+        depths[body.strides.index(s)] += 1
+    out = CenterNetLite(DetectorConfig(**{**model.cfg.__dict__, "depths": tuple(depths)}))
+    out.load_state_dict(model.state_dict(), strict=False)  # all but the new blocks
+    for old, stage in zip(body.stages, out.body.stages):
+        for new in list(stage)[len(old):]:
+            nn.init.zeros_(new.b[1].weight)
+            nn.init.zeros_(new.b[1].bias)
     return out.train(model.training)
 
 

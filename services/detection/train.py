@@ -262,7 +262,7 @@ def calibrate(model, val, kept: bool = False) -> tuple[D.Calibration, dict]:
 
 def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
           threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), calibrate_on: str = "all",
-          calibrate_kept: bool = False, add_stage: int = 0, log=print) -> dict:
+          calibrate_kept: bool = False, add_stage: int = 0, add_blocks: tuple[int, ...] = (), log=print) -> dict:
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -270,6 +270,8 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     model, _, init_meta = D.load(Path(init)) if init else (D.CenterNetLite(), None, {})  # continue from earlier weights
     if add_stage:
         model = D.grown(model, add_stage)
+    if add_blocks:
+        model = D.deepened(model, tuple(add_blocks))
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = cosine_with_warmup(opt, steps) if steps else None  # --steps 0 --init W: calibrate W again
     t0 = time.time()
@@ -292,7 +294,8 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     meta = {"init": init, "train_frames": len(train_s), "val_frames": len(val_s), "steps": steps, "batch": batch, "crop": crop,
             "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val,
             "hold_out": list(hold_out), "calibrated_on": calibrate_on, "calibration_frames": len(cal_s),
-            "calibrated_on_kept_boxes": calibrate_kept, "added_stage": add_stage or None, "widths": list(model.cfg.widths)}
+            "calibrated_on_kept_boxes": calibrate_kept, "added_stage": add_stage or None,
+            "added_blocks": list(add_blocks) or None, "widths": list(model.cfg.widths), "depths": list(model.cfg.depths)}
     if init and not steps:  # calibrated again: keep how the weights were trained
         meta["trained"] = init_meta.get("trained", init_meta)
     elif init:  # trained on: keep how the weights it started from were made
@@ -317,16 +320,20 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="grow the --init network by one stage of WIDTH channels at twice its deepest stride before "
                         "training (its lateral starts at zero: the same answers until trained; the shipped weights "
                         "were grown from three stages to four so)")
+    p.add_argument("--add-blocks", type=int, nargs="+", default=(), metavar="STRIDE",
+                   help="deepen the --init network by one residual block at the end of the stage at each STRIDE "
+                        "(4, 8, 16, 32; a stride may be given twice); a new block starts as the identity")
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.add_stage and not args.init:
-        print("sgtm train detection: --add-stage grows the weights given by --init", file=sys.stderr)
+    if (args.add_stage or args.add_blocks) and not args.init:
+        print("sgtm train detection: --add-stage and --add-blocks grow the weights given by --init", file=sys.stderr)
         return 2
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
-              args.init, args.hold_out, args.calibrate_on, args.calibrate_kept, args.add_stage)
-    except FileNotFoundError as e:
+              args.init, args.hold_out, args.calibrate_on, args.calibrate_kept, args.add_stage,
+              tuple(args.add_blocks))
+    except (FileNotFoundError, ValueError) as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2
     return 0

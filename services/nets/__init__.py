@@ -49,15 +49,16 @@ class UNetLite(nn.Module):
     (1 = the input resolution, with one more refinement at full size)."""
 
     def __init__(self, in_ch: int, widths: tuple[int, ...] = (16, 32, 64, 96), out_stride: int = 4,
-                 dec_ch: int = 32, stem_ch: int = 0):
+                 dec_ch: int = 32, stem_ch: int = 0, depths: tuple[int, ...] = ()):
         super().__init__()
         self.out_stride = out_stride
         self.stem = ConvBN(in_ch, stem_ch, 3, 2) if stem_ch else None
         c, stride = (stem_ch, 2) if stem_ch else (in_ch, 1)
         self.stages = nn.ModuleList()
         self.strides = []
-        for w in widths:
-            self.stages.append(nn.Sequential(ResBlock(c, w, 2), ResBlock(w, w)))
+        depths = tuple(depths) + (2,) * (len(widths) - len(depths))  # residual blocks per stage, 2 unless given
+        for w, d in zip(widths, depths):
+            self.stages.append(nn.Sequential(ResBlock(c, w, 2), *(ResBlock(w, w) for _ in range(d - 1))))
             stride *= 2
             self.strides.append(stride)
             c = w
