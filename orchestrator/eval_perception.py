@@ -84,34 +84,32 @@ def make_scene(args: tuple) -> Scene:
                  gt, tr, cam.project(P), world.get_state())
 
 
+def _made_scenes(tasks: list[tuple], jobs: int, width: int, height: int):
+    """make_scene of each task, in order: by `jobs` spawned workers, or here."""
+    import multiprocessing as mp
+
+    if jobs > 1:
+        with mp.get_context("spawn").Pool(jobs, _scene_worker_init, (width, height)) as pool:  # never fork MuJoCo/GL
+            yield from pool.imap(make_scene, tasks)
+        return
+    _scene_worker_init(width, height)
+    try:
+        yield from map(make_scene, tasks)
+    finally:
+        _WORKER.pop("camera").close()
+        _WORKER.clear()
+
+
 def make_scenes(n: int, seed: int, width: int, height: int, during: float = 0.5, jobs: int = 1) -> list[Scene]:
     """`n` held-out states: initial states of every tier and, for a share `during`, the state
     after one random primitive (as met during untangling); made by `jobs` spawned workers."""
-    import multiprocessing as mp
-
     from tqdm import tqdm
 
     if seed < EVAL_SEED_START:
         raise ValueError(f"evaluation uses world seeds from {EVAL_SEED_START:,} up (below are training seeds)")
     tasks = [(i, seed, during) for i in range(n)]
-    bar = tqdm(total=n, desc="held-out states", unit="state", file=sys.stderr)
-    out = []
-    if jobs > 1:
-        with mp.get_context("spawn").Pool(jobs, _scene_worker_init, (width, height)) as pool:  # never fork MuJoCo/GL
-            for sc in pool.imap(make_scene, tasks):
-                out.append(sc)
-                bar.update()
-    else:
-        _scene_worker_init(width, height)
-        try:
-            for t in tasks:
-                out.append(make_scene(t))
-                bar.update()
-        finally:
-            _WORKER.pop("camera").close()
-            _WORKER.clear()
-    bar.close()
-    return out
+    return list(tqdm(_made_scenes(tasks, jobs, width, height), total=n, desc="held-out states", unit="state",
+                     file=sys.stderr))
 
 
 @dataclass

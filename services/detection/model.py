@@ -100,15 +100,21 @@ def decode(out: dict[str, torch.Tensor], calib: Calibration, threshold: float, m
     return boxes
 
 
+def _with_config(model: CenterNetLite, **changes) -> CenterNetLite:
+    """A network of `model`'s config with `changes`, holding all of `model`'s weights (the
+    layers the changes add keep their fresh initialisation)."""
+    out = CenterNetLite(DetectorConfig(**{**model.cfg.__dict__, **changes}))
+    out.load_state_dict(model.state_dict(), strict=False)
+    return out
+
+
 def grown(model: CenterNetLite, width: int) -> CenterNetLite:
     """`model` with one more stage of `width` channels at twice its deepest stride. The new
     stage's lateral starts at zero, so the grown network answers exactly as `model` did until
     training moves it: a warm start for a larger receptive field (a stride-32 stage sees about
     twice as far as the stride-16 one; the loose knots the three-stage detector missed were
     60-80 px boxes). The shipped detector was grown so, from three stages to four."""
-    cfg = DetectorConfig(**{**model.cfg.__dict__, "widths": tuple(model.cfg.widths) + (int(width),)})
-    out = CenterNetLite(cfg)
-    out.load_state_dict(model.state_dict(), strict=False)  # all but the new stage and its lateral
+    out = _with_config(model, widths=tuple(model.cfg.widths) + (int(width),))
     nn.init.zeros_(out.body.lateral[-1].weight)
     nn.init.zeros_(out.body.lateral[-1].bias)
     return out.train(model.training)
@@ -127,8 +133,7 @@ def deepened(model: CenterNetLite, strides: tuple[int, ...]) -> CenterNetLite:
         if s not in body.strides:
             raise ValueError(f"no stage at stride {s} (the stages are at strides {body.strides})")
         depths[body.strides.index(s)] += 1
-    out = CenterNetLite(DetectorConfig(**{**model.cfg.__dict__, "depths": tuple(depths)}))
-    out.load_state_dict(model.state_dict(), strict=False)  # all but the new blocks
+    out = _with_config(model, depths=tuple(depths))
     for old, stage in zip(body.stages, out.body.stages):
         for new in list(stage)[len(old):]:
             nn.init.zeros_(new.b[1].weight)
