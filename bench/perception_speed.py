@@ -74,7 +74,8 @@ def main() -> int:
 
     det_plain, _, _ = D.load()
     det_served = for_inference(det_plain)
-    cp_served = C.load().members  # load() folds them for serving
+    cp_ens = C.load()
+    cp_served, cp_ref = cp_ens.members, cp_ens.height_ref  # load() folds them for serving
     cp_plain = []  # the same weights, plain
     ck = torch.load(C.WEIGHTS, map_location="cpu", weights_only=False)
     for sd in ck["members"]:
@@ -83,18 +84,20 @@ def main() -> int:
         cp_plain.append(m.eval())
     detector = Detector()
 
-    t = {k: [] for k in ("maps numpy", "maps served", "detector plain", "detector served",
+    ref = det_plain.cfg.height_ref  # what the shipped weights were trained on
+    t = {k: [] for k in ("maps numpy", "maps served", "maps, table plane", "detector plain", "detector served",
                          "cagepinch plain", "cagepinch served", "detect (whole)")}
     diff = {"detector": 0.0, "cagepinch": 0.0, "maps": 0.0}
     with torch.inference_mode():
         for r in range(args.rounds + 1):  # round 0 warms up
             for rgb, depth, box in frames:
                 a, ga = timed(lambda: numpy_maps(rgb, depth))
-                b, gb = timed(lambda: frame_maps(rgb, depth))
-                x = D.frame_input(rgb, depth)
+                b, gb = timed(lambda: frame_maps(rgb, depth, ref))
+                b2, _ = timed(lambda: frame_maps(rgb, depth, "table"))  # the height weights trained from now on see
+                x = D.frame_input(rgb, depth, ref)
                 c, oa = timed(lambda: det_plain(torch.from_numpy(x)[None]))
                 d, ob = timed(lambda: det_served(channels_last(x)))
-                xc = C.crop_input(rgb, depth, C.crop_geometry(box), [])
+                xc = C.crop_input(rgb, depth, C.crop_geometry(box), [], cp_ref)
                 e, ca = timed(lambda: [torch.sigmoid(m(torch.from_numpy(xc)[None])) for m in cp_plain])
                 f, cb = timed(lambda: [torch.sigmoid(m(channels_last(xc))) for m in cp_served])
                 g, _ = timed(lambda: detector.detect(rgb, depth))
@@ -103,18 +106,19 @@ def main() -> int:
                     diff["detector"] = max(diff["detector"], max(float((oa[k] - ob[k]).abs().max()) for k in oa))
                     diff["cagepinch"] = max(diff["cagepinch"], max(float((p - q).abs().max()) for p, q in zip(ca, cb)))
                     continue
-                for k, v in zip(t, (a, b, c, d, e, f, g)):
+                for k, v in zip(t, (a, b, b2, c, d, e, f, g)):
                     t[k].append(v)
     med = {k: statistics.median(v) for k, v in t.items()}
     n = len(t["detect (whole)"])
     print(f"\n## Perception in process, one torch thread ({n} timings each, medians)\n")
     print("| part | plain / before ms | served ms | ratio | largest output difference |")
     print("|---|---|---|---|---|")
-    for name, a, b, dk in (("input maps (frame)", "maps numpy", "maps served", "maps"),
+    for name, a, b, dk in ((f"input maps (frame, height from {ref})", "maps numpy", "maps served", "maps"),
                            ("detector forward (640x480)", "detector plain", "detector served", "detector"),
                            (f"cage-pinch ensemble ({len(cp_served)} x {C.CROP}x{C.CROP})", "cagepinch plain",
                             "cagepinch served", "cagepinch")):
         print(f"| {name} | {med[a]:.2f} | {med[b]:.2f} | {med[a] / med[b]:.2f}x | {diff[dk]:.1e} |")
+    print(f"| input maps, height above the fitted table plane | | {med['maps, table plane']:.2f} | | |")
     print(f"| Detector.detect, whole (served) | | {med['detect (whole)']:.2f} | | |")
     return 0
 

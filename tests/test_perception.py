@@ -147,12 +147,47 @@ def test_a_deepened_detector_answers_as_the_one_it_grew_from_and_loads_back(tmp_
         D.deepened(small, (64,))
 
 
+def test_height_channel_reads_the_cable_above_the_table(heldout_scenes):
+    """The camera looks down at a slant and the floor beyond the table fills most of the frame:
+    the table plane under the cable is fitted, and a strand reads its own height above it
+    (the cable is 7 mm thick). The frame's median depth is the floor, so "median" (what the
+    shipped weights were trained on) reads every pixel on the table at the clip."""
+    import cv2
+
+    from services.nets import frame_maps
+    from services.tracing.tracer import cable_mask
+
+    for frame, _, px in heldout_scenes[:3]:
+        rgb, depth = frame.rgb.numpy(), frame.depth.numpy()
+        _, h = frame_maps(rgb, depth, "table")
+        h_mm = h * 50.0
+        mask = cable_mask(rgb)
+        away = cv2.distanceTransform((1 - mask).astype(np.uint8), cv2.DIST_L2, 3)
+        beside = (away > 6) & (away < 30)  # the table around the cable (and the floor, where it hangs off the edge)
+        table = beside & (np.abs(h_mm) < 50.0)  # not the floor, 0.69 m below
+        assert table.sum() > 0.5 * beside.sum() and abs(float(np.median(h_mm[table]))) < 1.0
+        assert float(np.mean(np.abs(h_mm[table]) < 2.5)) > 0.9
+        uv = np.round(px).astype(int)
+        uv = uv[(uv[:, 0] >= 0) & (uv[:, 0] < rgb.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < rgb.shape[0])]
+        on = h_mm[uv[:, 1], uv[:, 0]]
+        assert 4.0 < float(np.median(on)) < 10.0
+        _, h_median = frame_maps(rgb, depth, "median")
+        assert float(np.median(np.clip(h_median, -1, 4)[uv[:, 1], uv[:, 0]])) == 4.0
+    with pytest.raises(ValueError, match="height_ref"):
+        frame_maps(rgb, depth, "floor")
+
+
+def test_weights_say_what_their_height_channel_is_measured_from():
+    assert D.load()[0].cfg.height_ref == "median" and C.load().height_ref == "median"  # as the shipped ones were trained
+    assert D.CenterNetLite().cfg.height_ref == "table"
+
+
 def test_cagepinch_points_lie_in_the_crop_and_are_deterministic(heldout_scenes):
     ens = C.load()
     frame, gt, px = heldout_scenes[0]
     k = gt.knot_list[0]
     g = C.crop_geometry(k.box_px)
-    x = C.crop_input(frame.rgb.numpy(), frame.depth.numpy(), g, px[max(0, k.arc[0] - 10): k.arc[0] + 1])
+    x = C.crop_input(frame.rgb.numpy(), frame.depth.numpy(), g, px[max(0, k.arc[0] - 10): k.arc[0] + 1], ens.height_ref)
     a, b = ens(x), ens(x)
     assert a.heatmaps.tobytes() == b.heatmaps.tobytes() and (a.cage, a.pinch) == (b.cage, b.pinch)
     assert all(0 <= c < C.CROP for c in (*a.cage, *a.pinch))

@@ -54,6 +54,7 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     assert p.returncode == 0, p.stderr
     model, calib, meta = D.load(det)
     assert meta["steps"] == 2 and "val_at_0.99" in meta and not meta["calibrated_on_kept_boxes"]
+    assert model.cfg.height_ref == "table" and meta["height_ref"] == "table"
     # calibrated again, on the knot boxes the service keeps: how the weights were trained is kept
     again = tmp_path / "det_kept.pt"
     p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "detection", "--data", str(tiny_data), "--steps", "0",
@@ -65,11 +66,13 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     # grown by a stage and trained on
     grown = tmp_path / "det_grown.pt"
     p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "detection", "--data", str(tiny_data), "--steps", "1",
-                        "--batch", "2", "--crop", "128", "--init", str(det), "--add-stage", "32", "--out", str(grown)],
+                        "--batch", "2", "--crop", "128", "--init", str(det), "--add-stage", "32", "--height-ref", "median",
+                        "--out", str(grown)],
                        cwd=REPO, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
     model3, _, meta3 = D.load(grown)
     assert model3.cfg.widths == tuple(model.cfg.widths) + (32,) and meta3["added_stage"] == 32 and meta3["init_meta"]["steps"] == 2
+    assert model3.cfg.height_ref == "median"  # told so: it trains on from its init's input as given
     cp = tmp_path / "cp.pt"
     p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "cagepinch", "--data", str(tiny_data), "--steps", "1",
                         "--batch", "2", "--members", "2", "--out", str(cp)], cwd=REPO, capture_output=True, text=True, timeout=600)
@@ -79,7 +82,8 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     s = json.loads((tiny_data / "labels.jsonl").read_text().splitlines()[0])
     rgb, depth = read_frame(s | {"_root": str(tiny_data)})
     k = s["knots"][0]
-    o = ens(C.crop_input(rgb, depth, C.crop_geometry(k["box"]), np.asarray(s["centerline"])[:5]))
+    assert ens.height_ref == "table"  # fresh weights see the height above the table
+    o = ens(C.crop_input(rgb, depth, C.crop_geometry(k["box"]), np.asarray(s["centerline"])[:5], ens.height_ref))
     assert o.heatmaps.shape == (2, C.CROP, C.CROP) and 0.0 <= o.cage_score <= 1.0
     # the knot verifier, on the shipped detector's proposals, then in the detector
     from services.detection import verifier as V

@@ -26,7 +26,8 @@ class CagePinch:
     def __call__(self, req: m.CagePinchRequest) -> m.CagePinchResult:
         f = req.frame
         g = C.crop_geometry(req.crop_box)
-        x = C.crop_input(f.rgb.numpy(), f.depth.numpy(), g, np.asarray(req.trace_tail, float).reshape(-1, 2))
+        x = C.crop_input(f.rgb.numpy(), f.depth.numpy(), g, np.asarray(req.trace_tail, float).reshape(-1, 2),
+                         self.ens.height_ref)
         o = self.ens(x, req.members or self.members)
         cage, pinch = g.to_frame(o.cage), g.to_frame(o.pinch)
         certain = o.cage_score * o.pinch_score >= self.kappa

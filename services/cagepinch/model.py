@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from services.nets import UNetLite, channels_last, for_inference, frame_maps
+from services.nets import HEIGHT_REFS, UNetLite, channels_last, for_inference, frame_maps
 
 CROP = 96
 TAIL_SIGMA_PX = 2.0  # the incoming segment's Gaussian, in crop pixels
@@ -74,9 +74,10 @@ def crop_from_maps(grey: np.ndarray, height: np.ndarray, g: CropGeometry, tail_p
     return np.stack([(grey_c - 0.25) / 0.25, np.clip(height_c, -1, 4), tail]).astype(np.float32)
 
 
-def crop_input(rgb: np.ndarray, depth: np.ndarray, g: CropGeometry, tail_px) -> np.ndarray:
-    """3 x CROP x CROP float32: intensity, height above the table, the trace tail's heatmap."""
-    grey, height = frame_maps(rgb, depth)
+def crop_input(rgb: np.ndarray, depth: np.ndarray, g: CropGeometry, tail_px, height_ref: str) -> np.ndarray:
+    """3 x CROP x CROP float32: intensity, height above `height_ref` (services.nets.HEIGHT_REFS),
+    the trace tail's heatmap."""
+    grey, height = frame_maps(rgb, depth, height_ref)
     return crop_from_maps(grey, height, g, tail_px)
 
 
@@ -101,10 +102,12 @@ class EnsembleOutput:
 
 
 class Ensemble:
-    def __init__(self, members: list[CagePinchFCN], kappa: float = PAPER_KAPPA, meta: dict | None = None):
+    def __init__(self, members: list[CagePinchFCN], kappa: float = PAPER_KAPPA, meta: dict | None = None,
+                 height_ref: str = "table"):
         self.members = members
         self.kappa = kappa
         self.meta = meta or {}
+        self.height_ref = height_ref  # what the members were trained on (crop_input's height_ref)
 
     @torch.inference_mode()
     def __call__(self, x: np.ndarray, members: int | None = None) -> EnsembleOutput:
@@ -119,9 +122,9 @@ class Ensemble:
         return EnsembleOutput(pts[0], pts[1], scores[0], scores[1], h)
 
 
-def save(members: list[CagePinchFCN], path: Path, kappa: float, meta: dict) -> None:
+def save(members: list[CagePinchFCN], path: Path, kappa: float, meta: dict, height_ref: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"widths": members[0].widths, "dec_ch": members[0].dec_ch, "kappa": kappa,
+    torch.save({"widths": members[0].widths, "dec_ch": members[0].dec_ch, "kappa": kappa, "height_ref": height_ref,
                 "members": [m.state_dict() for m in members], "meta": json.dumps(meta)}, path)
 
 
@@ -134,4 +137,7 @@ def load(path: Path = WEIGHTS) -> Ensemble:
         m = CagePinchFCN(tuple(ck["widths"]), ck["dec_ch"])
         m.load_state_dict(sd)
         members.append(for_inference(m))
-    return Ensemble(members, float(ck["kappa"]), json.loads(ck.get("meta", "{}")))
+    height_ref = ck.get("height_ref", "median")  # weights saved without it were trained so
+    if height_ref not in HEIGHT_REFS:
+        raise ValueError(f"{path}: unknown height reference {height_ref!r}")
+    return Ensemble(members, float(ck["kappa"]), json.loads(ck.get("meta", "{}")), height_ref)

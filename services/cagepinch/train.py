@@ -21,7 +21,7 @@ import torch.nn.functional as F
 
 from services.cagepinch import model as C
 from services.detection.train import load_split, read_frame
-from services.nets import frame_maps, set_threads
+from services.nets import HEIGHT_REFS, frame_maps, set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
 from services.nets.training import step as train_step
 
@@ -39,8 +39,9 @@ def tail_to_box(tail: np.ndarray, box) -> np.ndarray:
     return tail[: max(i, 1) + 1]
 
 
-def knot_examples(samples: list[dict]) -> list[dict]:
-    """One example per knot that has an oracle: frame, box, incoming tail, target points."""
+def knot_examples(samples: list[dict], height_ref: str = "table") -> list[dict]:
+    """One example per knot that has an oracle: frame, box, incoming tail, target points, and
+    what its height channel is measured from (services.nets.HEIGHT_REFS)."""
     out = []
     for s in samples:
         cl = np.asarray(s["centerline"], float)
@@ -53,7 +54,7 @@ def knot_examples(samples: list[dict]) -> list[dict]:
             else:
                 tail = cl[a1: a1 + TAIL_VERTICES + 1][::-1]
             out.append({"sample": s, "box": k["box"], "tail": tail_to_box(tail, k["box"]), "cage": k["cage_px"],
-                        "pinch": k["pinch_px"]})
+                        "pinch": k["pinch_px"], "height_ref": height_ref})
     return out
 
 
@@ -66,7 +67,7 @@ def _window(ex: dict):
     """The frame's maps around the knot, read once and kept (a crop and its jitter fit)."""
     if "_win" not in ex:
         rgb, depth = read_frame(ex["sample"])
-        grey, height = frame_maps(rgb, depth)
+        grey, height = frame_maps(rgb, depth, ex["height_ref"])
         g = C.crop_geometry(ex["box"])
         m = 0.6 * g.size
         h, w = grey.shape
@@ -167,22 +168,22 @@ def train_member(exs, steps: int, batch: int, lr: float, seed: int, label: str) 
 
 
 def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, lr: float, seed: int,
-          members: int, threads: int, hold_out: tuple[int, ...] = ()) -> dict:
+          members: int, threads: int, hold_out: tuple[int, ...] = (), height_ref: str = "table") -> dict:
     set_threads(threads)
     t0 = time.time()
     tr, va = split_held_out(load_split(data), load_split(val) if val else [], tuple(hold_out))
-    tr_ex, va_ex = knot_examples(tr), knot_examples(va)
+    tr_ex, va_ex = knot_examples(tr, height_ref), knot_examples(va, height_ref)
     if not tr_ex:
         raise FileNotFoundError(f"{data}: no knots with oracle points to train on")
     nets = [train_member(tr_ex, steps, batch, lr, seed + 1000 * i, f"{i + 1}/{members}") for i in range(members)]
-    ens = C.Ensemble(nets, C.PAPER_KAPPA)
+    ens = C.Ensemble(nets, C.PAPER_KAPPA, height_ref=height_ref)
     errs = errors_px(ens, va_ex) if va_ex else []
     kappa_cal = calibrate_kappa(errs) if errs else C.PAPER_KAPPA
     meta = {"train_knots": len(tr_ex), "val_knots": len(va_ex), "steps": steps, "batch": batch, "seed": seed,
             "members": members, "seconds": round(time.time() - t0), "kappa_paper": C.PAPER_KAPPA, "kappa_calibrated": kappa_cal,
             "val_cage_px_median": float(np.median([e[0] for e in errs])) if errs else None,
-            "val_pinch_px_median": float(np.median([e[1] for e in errs])) if errs else None}
-    C.save(nets, out, C.PAPER_KAPPA, meta)
+            "val_pinch_px_median": float(np.median([e[1] for e in errs])) if errs else None, "height_ref": height_ref}
+    C.save(nets, out, C.PAPER_KAPPA, meta, height_ref)
     print(json.dumps(meta, indent=2))
     return meta
 
@@ -190,12 +191,15 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
 def add_args(p: argparse.ArgumentParser) -> None:
     add_common_args(p, str(C.WEIGHTS), steps=2000, batch=16)
     p.add_argument("--members", type=int, default=3, help="ensemble members (different initialisations)")
+    p.add_argument("--height-ref", choices=HEIGHT_REFS, default="table",
+                   help="what the crop's height channel is measured from (see services.nets.HEIGHT_REFS; the shipped "
+                        "weights were trained on 'median')")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.lr, args.seed, args.members, args.threads,
-              args.hold_out)
+              args.hold_out, args.height_ref)
     except FileNotFoundError as e:
         print(f"sgtm train cagepinch: {e}", file=sys.stderr)
         return 2

@@ -44,7 +44,7 @@ class Detector:
     @torch.inference_mode()
     def _forward(self, rgb, depth) -> tuple[np.ndarray, dict]:
         """The network's input for the frame, and its output."""
-        x = D.frame_input(rgb, depth)
+        x = D.frame_input(rgb, depth, self.model.cfg.height_ref)
         return x, self.model(channels_last(x))
 
     def knot_proposals(self, rgb, depth) -> tuple[np.ndarray, list]:

@@ -1,7 +1,7 @@
 """The endpoint and knot detector: a CenterNet-style network on one RGB-D frame.
 
 Input: two channels at full resolution, the grey image and the height above the table from
-depth. Output at stride 4: a centre heatmap per class (endpoint, knot), the box size, and the
+depth (measured from what the weights were trained on: services.nets.HEIGHT_REFS). Output at stride 4: a centre heatmap per class (endpoint, knot), the box size, and the
 sub-pixel offset of the centre. Peaks of the heatmap are boxes; their raw scores are mapped
 through a calibration (fitted on held-out data by training) so that a score means the
 measured probability that the box is true, and the paper's 99% threshold means something.
@@ -18,7 +18,7 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-from services.nets import UNetLite, frame_maps
+from services.nets import HEIGHT_REFS, UNetLite, frame_maps
 
 CLASSES = ("endpoint", "knot")
 STRIDE = 4
@@ -32,11 +32,12 @@ class DetectorConfig:
     stem_ch: int = 12
     dec_ch: int = 24
     max_boxes: int = 20
+    height_ref: str = "table"  # weights saved without it were trained on "median" (see HEIGHT_REFS)
 
 
-def frame_input(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
-    """2 x H x W float32: grey in about [-1, 3], height above the table in 5 cm units."""
-    grey, height = frame_maps(rgb, depth)
+def frame_input(rgb: np.ndarray, depth: np.ndarray, height_ref: str) -> np.ndarray:
+    """2 x H x W float32: grey in about [-1, 3], height above `height_ref` in 5 cm units."""
+    grey, height = frame_maps(rgb, depth, height_ref)
     return np.stack([(grey - np.float32(0.25)) / np.float32(0.25), np.clip(height, -1.0, 4.0)]).astype(np.float32)
 
 
@@ -151,7 +152,10 @@ def load(path: Path = WEIGHTS) -> tuple[CenterNetLite, Calibration, dict]:
     if not path.exists():
         raise FileNotFoundError(f"{path}: no detector weights (train them with `sgtm train detection`)")
     ck = torch.load(path, map_location="cpu", weights_only=False)
-    cfg = DetectorConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in ck["config"].items()})
+    cfg = DetectorConfig(**{"height_ref": "median"} | {k: tuple(v) if isinstance(v, list) else v
+                                                       for k, v in ck["config"].items()})
+    if cfg.height_ref not in HEIGHT_REFS:
+        raise ValueError(f"{path}: unknown height reference {cfg.height_ref!r}")
     model = CenterNetLite(cfg)
     model.load_state_dict(ck["state_dict"])
     model.eval()

@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from services.detection import model as D
 from services.detection.boxes import iou
 from services.detection.knotfilter import kept_knots
-from services.nets import set_threads
+from services.nets import HEIGHT_REFS, set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
 from services.nets.training import step as train_step
 
@@ -154,12 +154,12 @@ def batch_loss(model, batch) -> torch.Tensor:
     return l_heat + 0.1 * l_size + l_off
 
 
-def make_batch(samples, rng, crop: tuple[int, int]):
+def make_batch(samples, rng, crop: tuple[int, int], height_ref: str):
     xs, tgs = [], []
     for s in samples:
         rgb, depth = read_frame(s)
         rgb, depth, boxes = augment(rgb, depth, targets_of(s), rng, crop)
-        xs.append(D.frame_input(rgb, depth))
+        xs.append(D.frame_input(rgb, depth, height_ref))
         tgs.append(heat_targets(boxes, *crop))
     x = torch.from_numpy(np.stack(xs))
     tg = {k: torch.from_numpy(np.stack([t[k] for t in tgs])) for k in tgs[0]}
@@ -218,7 +218,8 @@ def predict_raw(model, samples, kept: bool = False) -> list[list]:
     out = []
     for s in samples:
         rgb, depth = read_frame(s)
-        found = D.decode(model(torch.from_numpy(D.frame_input(rgb, depth))[None]), identity, threshold=0.02, max_boxes=30)
+        x = torch.from_numpy(D.frame_input(rgb, depth, model.cfg.height_ref))[None]
+        found = D.decode(model(x), identity, threshold=0.02, max_boxes=30)
         if kept:
             knots = kept_knots(rgb, [(box, raw) for cls, box, raw in found if cls == "knot"])
             found = [f for f in found if f[0] == "endpoint"] + [("knot", box, raw) for box, raw in knots]
@@ -262,7 +263,8 @@ def calibrate(model, val, kept: bool = False) -> tuple[D.Calibration, dict]:
 
 def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
           threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), calibrate_on: str = "all",
-          calibrate_kept: bool = False, add_stage: int = 0, add_blocks: tuple[int, ...] = (), log=print) -> dict:
+          calibrate_kept: bool = False, add_stage: int = 0, add_blocks: tuple[int, ...] = (),
+          height_ref: str | None = None, log=print) -> dict:
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -272,6 +274,10 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
         model = D.grown(model, add_stage)
     if add_blocks:
         model = D.deepened(model, tuple(add_blocks))
+    if height_ref is not None:  # fresh weights use "table"; --init weights keep theirs unless told
+        if height_ref not in HEIGHT_REFS:
+            raise ValueError(f"--height-ref is one of {HEIGHT_REFS}, not {height_ref!r}")
+        model.cfg.height_ref = height_ref
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = cosine_with_warmup(opt, steps) if steps else None  # --steps 0 --init W: calibrate W again
     t0 = time.time()
@@ -281,7 +287,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     ema = None
     for step in bar:
         idx = rng.integers(0, len(train_s), batch)
-        b = make_batch([train_s[i] for i in idx], rng, (crop, crop))
+        b = make_batch([train_s[i] for i in idx], rng, (crop, crop), model.cfg.height_ref)
         model.train()
         loss = batch_loss(model, b)
         ema = train_step(opt, sched, loss, ema)
@@ -295,7 +301,8 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
             "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val,
             "hold_out": list(hold_out), "calibrated_on": calibrate_on, "calibration_frames": len(cal_s),
             "calibrated_on_kept_boxes": calibrate_kept, "added_stage": add_stage or None,
-            "added_blocks": list(add_blocks) or None, "widths": list(model.cfg.widths), "depths": list(model.cfg.depths)}
+            "added_blocks": list(add_blocks) or None, "widths": list(model.cfg.widths), "depths": list(model.cfg.depths),
+            "height_ref": model.cfg.height_ref}
     if init and not steps:  # calibrated again: keep how the weights were trained
         meta["trained"] = init_meta.get("trained", init_meta)
     elif init:  # trained on: keep how the weights it started from were made
@@ -323,6 +330,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--add-blocks", type=int, nargs="+", default=(), metavar="STRIDE",
                    help="deepen the --init network by one residual block at the end of the stage at each STRIDE "
                         "(4, 8, 16, 32; a stride may be given twice); a new block starts as the identity")
+    p.add_argument("--height-ref", choices=HEIGHT_REFS, default=None,
+                   help="what the input's height channel is measured from (default: the --init weights' own, "
+                        "'table' for fresh weights; see services.nets.HEIGHT_REFS): 'table' with --init weights of "
+                        "'median' trains them on to the table's height")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -332,7 +343,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
               args.init, args.hold_out, args.calibrate_on, args.calibrate_kept, args.add_stage,
-              tuple(args.add_blocks))
+              tuple(args.add_blocks), args.height_ref)
     except (FileNotFoundError, ValueError) as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2
