@@ -1,8 +1,9 @@
 """The endpoint and knot detector: a CenterNet-style network on one RGB-D frame.
 
 Input: two channels at full resolution, the grey image and the height above the table from
-depth (measured from what the weights were trained on: services.nets.HEIGHT_REFS). Output at stride 4: a centre heatmap per class (endpoint, knot), the box size, and the
-sub-pixel offset of the centre. Peaks of the heatmap are boxes; their raw scores are mapped
+depth (measured from what the weights were trained on: services.nets.HEIGHT_REFS). Output at
+stride 4: a centre heatmap per class (endpoint, knot), the box size, and the sub-pixel offset
+of the centre. Peaks of the heatmap are boxes; their raw scores are mapped
 through a calibration (fitted on held-out data by training) so that a score means the
 measured probability that the box is true, and the paper's 99% threshold means something.
 """
