@@ -72,7 +72,7 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     assert p.returncode == 0, p.stderr
     model3, _, meta3 = D.load(grown)
     assert model3.cfg.widths == tuple(model.cfg.widths) + (32,) and meta3["added_stage"] == 32 and meta3["init_meta"]["steps"] == 2
-    assert model3.cfg.height_ref == "median"  # told so: it trains on from its init's input as given
+    assert model3.cfg.height_ref == "median"  # --height-ref overrides the reference of the --init weights ("table")
     cp = tmp_path / "cp.pt"
     p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "cagepinch", "--data", str(tiny_data), "--steps", "1",
                         "--batch", "2", "--members", "2", "--out", str(cp)], cwd=REPO, capture_output=True, text=True, timeout=600)
