@@ -22,16 +22,17 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from services.detection.__main__ import Detector  # noqa: E402
+from services.detection.model import CLASSES  # noqa: E402
 from services.detection.boxes import iou  # noqa: E402
 from services.detection.knotfilter import kept_knots  # noqa: E402
+from services.detection.train import MATCH_IOU as KNOT_IOU, load_split, match, read_frame  # noqa: E402
 from services.nets import set_threads  # noqa: E402
 
-KNOT_IOU = 0.5
+KNOT = CLASSES.index("knot")
 PRECISIONS = (0.99, 0.98, 0.97)
 RAW_FLOOR = 0.05
 
@@ -44,11 +45,9 @@ def frames_of(args) -> list[tuple[np.ndarray, np.ndarray, list]]:
         if any(sc.seed < 1_000_000 for sc in scenes):
             raise SystemExit(f"{args.scenes}: held-out states have seeds from 1,000,000 up")
         return [(sc.frame.rgb.numpy(), sc.frame.depth.numpy(), [k.box_px for k in sc.truth.knot_list]) for sc in scenes]
-    from services.detection import train as T
-
     out = []
-    for s in T.load_split(args.frames):
-        rgb, depth = T.read_frame(s)
+    for s in load_split(args.frames):
+        rgb, depth = read_frame(s)
         out.append((rgb, depth, [tuple(k["box"]) for k in s["knots"]]))
     return out
 
@@ -62,12 +61,8 @@ def ranking(det: Detector, frames) -> dict:
     n_true = sum(len(t) for _, _, t in frames)
     ranked, kept_at_99 = [], 0  # (frame, raw score, IoU with its nearest true knot, that knot)
     for fi, (rgb, depth, truths) in enumerate(frames):
-        found = set()
-        for b in sorted((b for b in det.detect(rgb, depth) if b.cls == "knot"), key=lambda b: -b.score):
-            ious = [iou(b.box, t) if i not in found else 0.0 for i, t in enumerate(truths)]
-            if ious and max(ious) >= KNOT_IOU:
-                found.add(int(np.argmax(ious)))
-        kept_at_99 += len(found)
+        at_99 = [(b.cls, b.box, b.score) for b in det.detect(rgb, depth)]
+        kept_at_99 += match(at_99, [(KNOT, t) for t in truths], "knot", rgb.shape[1])[1]
         _, out = det._forward(rgb, depth)
         for box, raw in kept_knots(rgb, [(b, float(r)) for b, r in det._raw_knots(out, RAW_FLOOR)], det.loop_filter):
             ranked.append((fi, raw, *truth_index(box, truths)))
@@ -94,7 +89,6 @@ def main() -> int:
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     set_threads(args.threads)
-    torch.manual_seed(0)
     frames = frames_of(args)
     print(f"\n## Knot ranking on {len(frames)} frames ({args.scenes or args.frames})\n")
     print("| weights | height ref | true knots | kept at 0.99 | " + " | ".join(f"ceiling at {p:.0%}" for p in PRECISIONS) + " |")

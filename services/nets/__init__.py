@@ -17,6 +17,8 @@ from torch import nn
 import torch.nn.functional as F
 from torch.nn.utils.fusion import fuse_conv_bn_eval
 
+from services.tracing.tracer import cable_threshold
+
 
 def set_threads(n: int | None = None) -> int:
     """One torch thread per service by default: two busy torch processes on 2 cores with
@@ -114,7 +116,7 @@ def table_plane_depth(grey: np.ndarray, depth: np.ndarray) -> np.ndarray | None:
     plane's inverse depth as linear in the pixel), robustly."""
     g, d = grey[::GRID, ::GRID], depth[::GRID, ::GRID]
     ground = float(np.median(g))
-    cable = g > ground + max(0.5 * (float(np.percentile(g, 99.7)) - ground), 40.0 / 255.0)  # as tracing's cable_mask
+    cable = g > cable_threshold(ground, float(np.percentile(g, 99.7)), 40.0 / 255.0)  # grey is 0..1 here
     vs, us = np.nonzero((cv2.dilate(cable.astype(np.uint8), _RING) > 0) & ~cable & (d > 0))
     if len(us) < 20:
         return None

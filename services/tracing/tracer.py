@@ -84,12 +84,18 @@ def metres_per_pixel(depth: np.ndarray, fx: float) -> np.ndarray:
     return np.where(valid, depth, fill).astype(np.float32) / float(fx)
 
 
+def cable_threshold(table: float, bright: float, least: float = 40.0) -> float:
+    """The grey level that tells bright cable from dark table: halfway between the table's
+    level and the cable's, and at least `least` (grey levels of 0..255) above the table."""
+    return table + max(0.5 * (bright - table), least)
+
+
 def cable_mask(rgb: np.ndarray) -> np.ndarray:
     """Bright cable on a dark table: a threshold halfway between the table and the cable."""
     gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
     table = float(np.median(gray))
     bright = float(np.percentile(gray, 99.7))
-    thr = table + max(0.5 * (bright - table), 40.0)
+    thr = cable_threshold(table, bright)
     mask = (gray > thr).astype(np.uint8)
     return mask
 
