@@ -1,6 +1,7 @@
 """How well detector weights rank knot boxes: the share of true knots kept at the operating
-threshold (calibrated 0.99), and the most that any threshold on the raw score could keep at
-99%, 98% and 97% precision (the ranking's ceiling, which no calibration can pass).
+threshold (calibrated 0.99) and the share of those boxes that are true, and the most that any
+threshold on the raw score could keep at 99%, 98% and 97% precision (the ranking's ceiling,
+which no calibration can pass).
 
 On the held-out states of `sgtm eval perception --scenes FILE` (seeds from 1,000,000) or on
 `sgtm datagen` frames held out from the weights' training:
@@ -59,10 +60,11 @@ def truth_index(box, truths: list) -> tuple[float, int]:
 
 def ranking(det: Detector, frames) -> dict:
     n_true = sum(len(t) for _, _, t in frames)
-    ranked, kept_at_99 = [], 0  # (frame, raw score, IoU with its nearest true knot, that knot)
+    ranked, kept_at_99, boxes_at_99, true_at_99 = [], 0, 0, 0  # ranked: (frame, raw, IoU with nearest true knot, it)
     for fi, (rgb, depth, truths) in enumerate(frames):
         at_99 = [(b.cls, b.box, b.score) for b in det.detect(rgb, depth)]
-        kept_at_99 += match(at_99, [(KNOT, t) for t in truths], "knot", rgb.shape[1])[1]
+        flags, found = match(at_99, [(KNOT, t) for t in truths], "knot", rgb.shape[1])
+        kept_at_99, boxes_at_99, true_at_99 = kept_at_99 + found, boxes_at_99 + len(flags), true_at_99 + sum(flags)
         _, out = det._forward(rgb, depth)
         for box, raw in kept_knots(rgb, [(b, float(r)) for b, r in det._raw_knots(out, RAW_FLOOR)], det.loop_filter):
             ranked.append((fi, raw, *truth_index(box, truths)))
@@ -77,7 +79,8 @@ def ranking(det: Detector, frames) -> dict:
             if tp / k >= p:
                 best = len(seen) / max(1, n_true)
         ceilings[p] = best
-    return {"true knots": n_true, "kept at 0.99": kept_at_99 / max(1, n_true), "ceilings": ceilings}
+    return {"true knots": n_true, "kept at 0.99": kept_at_99 / max(1, n_true),
+            "true of those at 0.99": true_at_99 / max(1, boxes_at_99), "ceilings": ceilings}
 
 
 def main() -> int:
@@ -91,12 +94,14 @@ def main() -> int:
     set_threads(args.threads)
     frames = frames_of(args)
     print(f"\n## Knot ranking on {len(frames)} frames ({args.scenes or args.frames})\n")
-    print("| weights | height ref | true knots | kept at 0.99 | " + " | ".join(f"ceiling at {p:.0%}" for p in PRECISIONS) + " |")
-    print("|---|---|---|---|" + "---|" * len(PRECISIONS))
+    print("| weights | height ref | true knots | kept at 0.99 | boxes at 0.99 true | "
+          + " | ".join(f"ceiling at {p:.0%}" for p in PRECISIONS) + " |")
+    print("|---|---|---|---|---|" + "---|" * len(PRECISIONS))
     for w in args.weights:
         det = Detector(w)
         r = ranking(det, frames)
         print(f"| {w} | {det.model.cfg.height_ref} | {r['true knots']} | {r['kept at 0.99']:.3f} | "
+              f"{r['true of those at 0.99']:.3f} | "
               + " | ".join(f"{r['ceilings'][p]:.3f}" for p in PRECISIONS) + " |")
     return 0
 

@@ -36,6 +36,21 @@ def test_datagen_writes_coco_and_labels(tiny_data):
     assert meta["n"] == 4 and meta["seeds"] == [8, 9]
 
 
+def test_datagen_during_makes_one_state_per_seed_as_the_evaluation_does(tmp_path):
+    """--during 1: each seed's one state is the one after a random primitive, executed once
+    whatever its status (a chain would retry a refused one); a share outside [0, 1] is refused."""
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "datagen", "--n", "2", "--seed", "10", "--out", str(tmp_path / "d"),
+                        "--during", "1", "--renders-per-state", "1"], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    labels = [json.loads(x) for x in (tmp_path / "d" / "labels.jsonl").read_text().splitlines()]
+    assert [s["seed"] for s in labels] == [10, 11] and all(s["state"] == 0 for s in labels)
+    assert all(s["after"] != "initial" and ":" in s["after"] for s in labels)
+    assert json.loads((tmp_path / "d" / "meta.json").read_text())["during"] == 1.0
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "datagen", "--n", "2", "--seed", "10", "--out", str(tmp_path / "e"),
+                        "--during", "1.5"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "--during" in p.stderr
+
+
 def test_datagen_refuses_evaluation_seeds(tmp_path):
     # two world seeds from 999999: the second would be an evaluation seed
     p = subprocess.run([PY, "-m", "orchestrator.cli", "datagen", "--n", "4", "--seed", "999999", "--out", str(tmp_path),
@@ -97,6 +112,11 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     assert v.meta["steps"] == 2 and v.meta["train_proposals"] > 0 and "calibration_at_0.99" in v.meta
     boxes = Detector(verifier=ver).detect(rgb, depth, threshold=0.0)
     assert all(0.0 <= b.score <= 1.0 for b in boxes)
+    # it crops the detector's input: beside a detector of another height channel it is refused
+    assert v.height_ref == D.load()[0].cfg.height_ref
+    other = det if v.height_ref == "median" else grown
+    with pytest.raises(ValueError, match="train the verifier again"):
+        Detector(other, verifier=ver)
 
 
 def test_datagen_from_recordings_renders_recorded_training_states_only(tmp_path):

@@ -40,6 +40,10 @@ class Detector:
         self.threshold = threshold
         self.loop_filter = loop_filter
         self.verifier = V.Verifier(verifier) if verifier is not None else None
+        if self.verifier is not None and self.verifier.height_ref != model.cfg.height_ref:
+            raise ValueError(f"{verifier}: the knot verifier was trained beside a detector whose height channel is "
+                             f"measured from {self.verifier.height_ref!r}, but {weights} measures it from "
+                             f"{model.cfg.height_ref!r}: train the verifier again with `sgtm train verifier --detector {weights}`")
 
     @torch.inference_mode()
     def _forward(self, rgb, depth) -> tuple[np.ndarray, dict]:

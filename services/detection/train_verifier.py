@@ -161,7 +161,8 @@ def train(data, val, detector_weights: Path, out: Path, steps: int, batch: int, 
     calibration = isotonic(prob[keep], true[keep])
     score = D.Calibration({"knot": calibration})("knot", prob)
     before = detector.calib("knot", cal.raw)
-    meta = {"detector": str(detector_weights), "train_frames": len(train_s), "calibration_frames": len(cal_s),
+    meta = {"detector": str(detector_weights), "height_ref": detector.model.cfg.height_ref,
+            "train_frames": len(train_s), "calibration_frames": len(cal_s),
             "train_proposals": len(tr.raw), "train_non_knots": int((~tr.knot).sum()), "steps": steps, "batch": batch,
             "seed": seed, "seconds": round(time.time() - t0), "data": data, "val": val, "calibrated_on": calibrate_on,
             "calibration_at_0.99": at_threshold(score, cal, 0.99),

@@ -96,6 +96,9 @@ class Verifier:
         self.net = for_inference(self.net)
         self.calib = Calibration({"knot": [tuple(p) for p in ck["calibration"]]})
         self.meta = json.loads(ck.get("meta", "{}"))
+        # it crops the detector's input, so it serves only a detector of the same height channel;
+        # verifiers saved without it were trained beside detectors of "median"
+        self.height_ref = self.meta.get("height_ref", "median")
 
     @torch.inference_mode()
     def probabilities(self, x: np.ndarray, boxes: list, raw: list[float]) -> np.ndarray:

@@ -15,6 +15,12 @@ and labelled from the ground truth:
                                  derived again), the camera, tier, seed, state
     DIR/meta.json                how it was made
 
+With `--during SHARE` each world seed gives one state instead, made as `sgtm eval perception`
+makes its held-out states: the initial state or, for that share of the seeds, the state after
+one random primitive executed once, refused or not (a chain retries a refused one, so its
+states hold more loosened knots). Such frames, on training seeds, calibrate scores for the
+states the evaluation meets.
+
 World seeds are S, S+1, ... and must stay below 1,000,000 (seeds from 1,000,000 up are kept
 for evaluation). The same arguments give the same data.
 """
@@ -155,13 +161,14 @@ def decoys_of(tier: int, seed: int, share: float) -> tuple[int, ...]:
 
 
 def make_chain(args: tuple) -> list[dict]:
-    """All frames of one world seed: (tier, seed, states, renders, width, height, decoy share)
-    -> samples."""
+    """All frames of one world seed: (tier, seed, states, renders, width, height, decoy share,
+    during) -> samples. `during` None: a chain of states; else one state, as the evaluation's."""
     from services.motion.primitives import execute
+    from services.world import truth as T
     from services.world.camera import Camera
     from services.world.world import World
 
-    tier, seed, states, renders, width, height, decoy_share = args
+    tier, seed, states, renders, width, height, decoy_share, during = args
     world = World()
     cam = Camera(world, width, height)
     rng = np.random.default_rng([seed, 7])
@@ -169,6 +176,14 @@ def make_chain(args: tuple) -> list[dict]:
     world.reset(tier, seed, decoys=decoys)
     out = []
     after = "initial"
+    if during is not None:  # one state: executed once, refused or not, as the evaluation does
+        if rng.random() < during:
+            cmd = random_primitive(world, T.analyse(world.cable_points()), rng)
+            after = f"{cmd.__struct_config__.tag}:{execute(world, cmd).status}"
+        out = render_samples(world, cam, rng, renders, tier=tier, seed=seed, state=0, after=after,
+                             decoys=list(decoys))[0]
+        cam.close()
+        return out
     for k in range(states):
         samples, tr = render_samples(world, cam, rng, renders, tier=tier, seed=seed, state=k, after=after,
                                      decoys=list(decoys))
@@ -284,7 +299,12 @@ def generate_from_recordings(paths: list[str], out: str, renders_per_state: int 
 
 def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, height: int = 480,
              states_per_seed: int = STATES_PER_SEED, renders_per_state: int = RENDERS_PER_STATE,
-             allow_eval_seeds: bool = False, progress: bool = True, decoys: float = 0.0) -> dict:
+             allow_eval_seeds: bool = False, progress: bool = True, decoys: float = 0.0,
+             during: float | None = None) -> dict:
+    if during is not None:
+        if not 0.0 <= during <= 1.0:
+            raise ValueError(f"--during is a share of the seeds, from 0 to 1 (got {during})")
+        states_per_seed = 1
     n_chains = -(-n // (states_per_seed * renders_per_state))
     if seed < 0:
         raise ValueError("--seed must be >= 0")
@@ -295,7 +315,8 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, heigh
     make_folders(root)
     if not 0.0 <= decoys <= 1.0:
         raise ValueError(f"--decoys is a share of the knots, from 0 to 1 (got {decoys})")
-    tasks = [((i % 3) + 1, seed + i, states_per_seed, renders_per_state, width, height, decoys) for i in range(n_chains)]
+    tasks = [((i % 3) + 1, seed + i, states_per_seed, renders_per_state, width, height, decoys, during)
+             for i in range(n_chains)]
     coco = empty_coco()
     t0 = time.time()
     bar = None
@@ -315,7 +336,7 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, heigh
     (root / "annotations.json").write_text(json.dumps(coco))
     meta = {"n": written, "seed": seed, "seeds": [seed, seed + n_chains - 1], "states_per_seed": states_per_seed,
             "renders_per_state": renders_per_state, "width": width, "height": height, "decoys": decoys,
-            "seconds": round(time.time() - t0, 1)}
+            "during": during, "seconds": round(time.time() - t0, 1)}
     (root / "meta.json").write_text(json.dumps(meta, indent=2))
     return meta
 
@@ -337,6 +358,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--decoys", type=float, default=0.0, metavar="SHARE",
                    help="lay this share of the knots as decoys: unknots that look like them from above "
                         "(hard negatives for the knot verifier)")
+    p.add_argument("--during", type=float, default=None, metavar="SHARE",
+                   help="one state per seed, as `sgtm eval perception` makes them: the initial state or, for this "
+                        "share of the seeds, the state after one random primitive executed once (calibration sets)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -355,7 +379,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         meta = generate(args.n, args.seed, args.out, args.jobs, args.width, args.height, args.states_per_seed,
-                        args.renders_per_state, decoys=args.decoys)
+                        args.renders_per_state, decoys=args.decoys, during=args.during)
     except ValueError as e:
         print(f"sgtm datagen: {e}", file=sys.stderr)
         return 2
