@@ -162,7 +162,8 @@ def decoys_of(tier: int, seed: int, share: float) -> tuple[int, ...]:
 
 def make_chain(args: tuple) -> list[dict]:
     """All frames of one world seed: (tier, seed, states, renders, width, height, decoy share,
-    during) -> samples. `during` None: a chain of states; else one state, as the evaluation's."""
+    during) -> samples. `during` None: a chain of states; else one state (states is 1), as the
+    evaluation's."""
     from services.motion.primitives import execute
     from services.world import truth as T
     from services.world.camera import Camera
@@ -176,14 +177,9 @@ def make_chain(args: tuple) -> list[dict]:
     world.reset(tier, seed, decoys=decoys)
     out = []
     after = "initial"
-    if during is not None:  # one state: executed once, refused or not, as the evaluation does
-        if rng.random() < during:
-            cmd = random_primitive(world, T.analyse(world.cable_points()), rng)
-            after = f"{cmd.__struct_config__.tag}:{execute(world, cmd).status}"
-        out = render_samples(world, cam, rng, renders, tier=tier, seed=seed, state=0, after=after,
-                             decoys=list(decoys))[0]
-        cam.close()
-        return out
+    if during is not None and rng.random() < during:  # executed once, refused or not, as the evaluation does
+        cmd = random_primitive(world, T.analyse(world.cable_points()), rng)
+        after = f"{cmd.__struct_config__.tag}:{execute(world, cmd).status}"
     for k in range(states):
         samples, tr = render_samples(world, cam, rng, renders, tier=tier, seed=seed, state=k, after=after,
                                      decoys=list(decoys))
