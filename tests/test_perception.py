@@ -108,6 +108,33 @@ def test_overlapping_knot_boxes_keep_the_best():
     assert suppress_overlaps([], np.array([])).tolist() == []
 
 
+def test_cumulative_calibration_steps_where_the_boxes_above_are_true_often_enough():
+    """--cumulative-at 0.9: scores reach 0.9 from the lowest raw score of a true box at which
+    90% of the boxes at or above it are true; the isotonic curve alone steps where the local
+    rate does."""
+    from services.detection.model import Calibration
+    from services.detection.train import isotonic, lowest_raw_at_precision, with_step_at
+
+    # 18 true boxes from raw 0.95 down, one false at 0.7, one true at 0.6, then four false
+    raw = np.array([0.95 - 0.01 * i for i in range(18)] + [0.7, 0.6, 0.5, 0.4, 0.3, 0.2])
+    y = np.array([True] * 18 + [False, True, False, False, False, False])
+    at = lowest_raw_at_precision(raw, y, 0.9)
+    assert at == pytest.approx(0.6)  # 19 of the 20 boxes from 0.6 up are true; from 0.4, 19 of 22
+    assert lowest_raw_at_precision(np.array([0.9, 0.8]), np.array([False, True]), 0.9) is None
+    iso = isotonic(raw, y)
+    cal = Calibration({"knot": with_step_at(iso, at, 0.9)})
+    plain = Calibration({"knot": iso})
+    assert float(plain("knot", np.array([0.6]))[0]) < 0.9  # the isotonic curve leaves 0.6 below
+    scores = cal("knot", np.array(sorted(raw)))
+    assert np.all(np.diff(scores) >= 0)  # still monotone
+    assert all((s >= 0.9) == (r >= at) for r, s in zip(sorted(raw), scores))
+    assert (scores[raw >= at - 1e-9].size, int(y[raw >= at - 1e-9].sum())) == (20, 19)
+    # above the step the curve is never lowered, below it never raised
+    grid = np.linspace(0, 1, 101)
+    assert np.all(cal("knot", grid[grid >= at]) >= plain("knot", grid[grid >= at]))
+    assert np.all(cal("knot", grid[grid < at]) <= plain("knot", grid[grid < at]))
+
+
 def test_a_grown_detector_answers_as_the_one_it_grew_from():
     """`sgtm train detection --add-stage`: the new deepest stage starts out silent, so training
     starts from the old network's answers; then it is a network like any other."""

@@ -70,14 +70,20 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     model, calib, meta = D.load(det)
     assert meta["steps"] == 2 and "val_at_0.99" in meta and not meta["calibrated_on_kept_boxes"]
     assert model.cfg.height_ref == "table" and meta["height_ref"] == "table"
-    # calibrated again, on the knot boxes the service keeps: how the weights were trained is kept
+    # calibrated again, on the knot boxes the service keeps and by cumulative precision: how the
+    # weights were trained is kept
     again = tmp_path / "det_kept.pt"
     p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "detection", "--data", str(tiny_data), "--steps", "0",
-                        "--init", str(det), "--calibrate-kept", "--out", str(again)], cwd=REPO, capture_output=True, text=True,
-                       timeout=600)
+                        "--init", str(det), "--calibrate-kept", "--cumulative-at", "0.99", "--out", str(again)], cwd=REPO,
+                       capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
     meta2 = D.load(again)[2]
     assert meta2["calibrated_on_kept_boxes"] and meta2["steps"] == 0 and meta2["trained"]["steps"] == 2
+    assert meta2["cumulative_at"] == 0.99
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "detection", "--data", str(tiny_data), "--steps", "0",
+                        "--init", str(det), "--cumulative-at", "1.5", "--out", str(tmp_path / "no.pt")], cwd=REPO,
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2 and "precision in (0, 1)" in p.stderr and not (tmp_path / "no.pt").exists()
     # grown by a stage and trained on
     grown = tmp_path / "det_grown.pt"
     p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "detection", "--data", str(tiny_data), "--steps", "1",

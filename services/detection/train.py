@@ -242,20 +242,61 @@ def evaluate(preds, samples, threshold: float) -> dict:
     return res
 
 
-def calibrate(model, val, kept: bool = False) -> tuple[D.Calibration, dict]:
+def lowest_raw_at_precision(raw: np.ndarray, y: np.ndarray, precision: float) -> float | None:
+    """The lowest raw score of a true box such that `precision` of the boxes scored that or
+    more are true (None when there is none)."""
+    order = np.argsort(-raw, kind="stable")
+    r, t = raw[order], y[order].astype(float)
+    prec = np.cumsum(t) / np.arange(1, len(r) + 1)
+    group_end = np.append(r[1:] < r[:-1], True)  # a threshold at r takes every box tied at r
+    ok = np.nonzero((prec >= precision) & group_end & (t > 0))[0]  # a false box there adds nothing
+    return float(r[ok[-1]]) if len(ok) else None
+
+
+def with_step_at(pts: list[tuple[float, float]], at: float, p: float) -> list[tuple[float, float]]:
+    """The calibration curve `pts` moved so that raw scores from `at` up score `p` or more and
+    those below score less; elsewhere it is the curve itself (still monotone)."""
+    xs, ys = np.array(pts, float).T
+    below_p = p - 1e-4  # scores are sent rounded to 6 decimals: below stays below
+    just_below = np.nextafter(at, -np.inf)
+    return ([(x, min(y, below_p)) for x, y in pts if x < just_below]
+            + [(float(just_below), min(float(np.interp(just_below, xs, ys)), below_p)),
+               (at, max(float(np.interp(at, xs, ys)), p))]
+            + [(x, max(y, p)) for x, y in pts if x > at])
+
+
+def scored_boxes(preds, val, cls: str) -> tuple[np.ndarray, np.ndarray]:
+    """The raw score of each predicted box of one class over the frames, and whether it is true."""
+    raw, y = [], []
+    for pred, s in zip(preds, val):
+        flags, _ = match(pred, targets_of(s), cls, s["width"])
+        raw += [p[2] for p in sorted([p for p in pred if p[0] == cls], key=lambda p: -p[2])]
+        y += flags
+    return np.array(raw, float), np.array(y, bool)
+
+
+def calibrate(model, val, kept: bool = False, cumulative_at: float | None = None) -> tuple[D.Calibration, dict]:
+    """Isotonic P(true | raw) per class, on every peak or (`kept`) the boxes the service keeps.
+    With `cumulative_at` p, the knot curve's step to p is then moved down to where p of the
+    kept boxes at or above it are true: what "of the boxes scored p or more, p are true" means
+    (isotonic steps at the raw score where the *local* rate reaches p, far higher). Endpoints
+    keep the isotonic step: they meet their recall on it, and the policy was tuned on it."""
     preds = predict_raw(model, val, kept)
     calib = D.Calibration()
     for cls in D.CLASSES:
-        raw, y = [], []
-        for pred, s in zip(preds, val):
-            flags, _ = match(pred, targets_of(s), cls, s["width"])
-            ps = sorted([p for p in pred if p[0] == cls], key=lambda p: -p[2])
-            raw += [p[2] for p in ps]
-            y += flags
-        if raw:
-            calib.knots[cls] = isotonic(np.array(raw), np.array(y))
+        raw, y = scored_boxes(preds, val, cls)
+        if len(raw):
+            calib.knots[cls] = isotonic(raw, y)
+    steps = {}
+    if cumulative_at is not None:
+        kept_preds = preds if kept else predict_raw(model, val, kept=True)
+        at = lowest_raw_at_precision(*scored_boxes(kept_preds, val, "knot"), cumulative_at) if "knot" in calib.knots else None
+        if at is not None:  # endpoints keep the isotonic step
+            calib.knots["knot"] = with_step_at(calib.knots["knot"], at, cumulative_at)
+            steps["knot"] = round(at, 6)
+        preds = kept_preds  # the boxes the service gives: measure on them
     cal_preds = [[(c, b, float(calib(c, np.array([r]))[0])) for c, b, r in p] for p in preds]
-    return calib, evaluate(cal_preds, val, 0.99)
+    return calib, {**evaluate(cal_preds, val, 0.99), **({"cumulative_steps_at_raw": steps} if steps else {})}
 
 
 # --- training -------------------------------------------------------------------------------
@@ -264,7 +305,9 @@ def calibrate(model, val, kept: bool = False) -> tuple[D.Calibration, dict]:
 def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
           threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), calibrate_on: str = "all",
           calibrate_kept: bool = False, add_stage: int = 0, add_blocks: tuple[int, ...] = (),
-          height_ref: str | None = None, log=print) -> dict:
+          height_ref: str | None = None, cumulative_at: float | None = None, log=print) -> dict:
+    if cumulative_at is not None and not 0.0 < cumulative_at < 1.0:
+        raise ValueError(f"--cumulative-at is a precision in (0, 1), not {cumulative_at}")
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -296,11 +339,11 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     cal_s = val_s if calibrate_on == "all" else [s for s in val_s if s.get("after") != "rollout"]
     if not cal_s:
         raise FileNotFoundError(f"no held-out frames to calibrate on ({calibrate_on})")
-    calib, at99 = calibrate(model, cal_s, calibrate_kept)
+    calib, at99 = calibrate(model, cal_s, calibrate_kept, cumulative_at)
     meta = {"init": init, "train_frames": len(train_s), "val_frames": len(val_s), "steps": steps, "batch": batch, "crop": crop,
             "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val,
             "hold_out": list(hold_out), "calibrated_on": calibrate_on, "calibration_frames": len(cal_s),
-            "calibrated_on_kept_boxes": calibrate_kept, "added_stage": add_stage or None,
+            "calibrated_on_kept_boxes": calibrate_kept, "cumulative_at": cumulative_at, "added_stage": add_stage or None,
             "added_blocks": list(add_blocks) or None, "widths": list(model.cfg.widths), "depths": list(model.cfg.depths),
             "height_ref": model.cfg.height_ref}
     if init and not steps:  # calibrated again: keep how the weights were trained
@@ -323,6 +366,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="calibrate the knot scores on the boxes the service keeps (one per knot, no simple loops), not on "
                         "every peak (on the earlier three-stage detector, held-out knot recall at 0.99 0.886 -> 0.924; "
                         "on the shipped one, the same as the default's; see the README)")
+    p.add_argument("--cumulative-at", type=float, default=None, metavar="P",
+                   help="move the knot score's calibrated step to P down to the lowest raw score of a true kept box at "
+                        "which P of the kept boxes at or above it are true on the held-out frames (the issue's meaning of the 0.99 "
+                        "threshold; isotonic alone steps where the local rate reaches P); below it the curve is kept")
     p.add_argument("--add-stage", type=int, default=0, metavar="WIDTH",
                    help="grow the --init network by one stage of WIDTH channels at twice its deepest stride before "
                         "training (its lateral starts at zero: the same answers until trained; the shipped weights "
@@ -343,7 +390,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
               args.init, args.hold_out, args.calibrate_on, args.calibrate_kept, args.add_stage,
-              tuple(args.add_blocks), args.height_ref)
+              tuple(args.add_blocks), args.height_ref, args.cumulative_at)
     except (FileNotFoundError, ValueError) as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2
