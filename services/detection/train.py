@@ -211,19 +211,25 @@ def isotonic(raw: np.ndarray, y: np.ndarray) -> list[tuple[float, float]]:
 
 
 @torch.inference_mode()
-def predict_raw(model, samples, kept: bool = False) -> list[list]:
-    """The raw-scored peaks of each frame; with `kept`, of the knot peaks only the boxes the
-    detection service keeps (`kept_knots`: one per knot, none that a simple loop fills)."""
+def predict_raw(model, samples) -> list[list]:
+    """The raw-scored peaks of each frame."""
     identity = D.Calibration()
     out = []
     for s in samples:
         rgb, depth = read_frame(s)
         x = torch.from_numpy(D.frame_input(rgb, depth, model.cfg.height_ref))[None]
-        found = D.decode(model(x), identity, threshold=0.02, max_boxes=30)
-        if kept:
-            knots = kept_knots(rgb, [(box, raw) for cls, box, raw in found if cls == "knot"])
-            found = [f for f in found if f[0] == "endpoint"] + [("knot", box, raw) for box, raw in knots]
-        out.append(found)
+        out.append(D.decode(model(x), identity, threshold=0.02, max_boxes=30))
+    return out
+
+
+def kept_only(preds, samples) -> list[list]:
+    """Of each frame's knot peaks, only the boxes the detection service keeps (`kept_knots`:
+    one per knot, none that a simple loop fills); endpoints as they are."""
+    out = []
+    for found, s in zip(preds, samples):
+        rgb, _ = read_frame(s)
+        knots = kept_knots(rgb, [(box, raw) for cls, box, raw in found if cls == "knot"])
+        out.append([f for f in found if f[0] == "endpoint"] + [("knot", box, raw) for box, raw in knots])
     return out
 
 
@@ -281,7 +287,9 @@ def calibrate(model, val, kept: bool = False, cumulative_at: float | None = None
     kept boxes at or above it are true: what "of the boxes scored p or more, p are true" means
     (isotonic steps at the raw score where the *local* rate reaches p, far higher). Endpoints
     keep the isotonic step: they meet their recall on it, and the policy was tuned on it."""
-    preds = predict_raw(model, val, kept)
+    peaks = predict_raw(model, val)
+    kept_preds = kept_only(peaks, val) if kept or cumulative_at is not None else None
+    preds = kept_preds if kept else peaks
     calib = D.Calibration()
     for cls in D.CLASSES:
         raw, y = scored_boxes(preds, val, cls)
@@ -289,7 +297,6 @@ def calibrate(model, val, kept: bool = False, cumulative_at: float | None = None
             calib.knots[cls] = isotonic(raw, y)
     steps = {}
     if cumulative_at is not None:
-        kept_preds = preds if kept else predict_raw(model, val, kept=True)
         at = lowest_raw_at_precision(*scored_boxes(kept_preds, val, "knot"), cumulative_at) if "knot" in calib.knots else None
         if at is not None:  # endpoints keep the isotonic step
             calib.knots["knot"] = with_step_at(calib.knots["knot"], at, cumulative_at)
