@@ -112,10 +112,15 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
 
     ver = tmp_path / "ver.pt"
     p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "verifier", "--data", str(tiny_data), "--val", str(tiny_data),
-                        "--steps", "2", "--batch", "4", "--out", str(ver)], cwd=REPO, capture_output=True, text=True, timeout=600)
+                        "--steps", "2", "--batch", "4", "--cumulative-at", "0.99", "--out", str(ver)], cwd=REPO,
+                       capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
     v = V.Verifier(ver)
     assert v.meta["steps"] == 2 and v.meta["train_proposals"] > 0 and "calibration_at_0.99" in v.meta
+    assert v.meta["cumulative_at"] == 0.99 and "cumulative_step_at_probability" in v.meta
+    p = subprocess.run([PY, "-m", "orchestrator.cli", "train", "verifier", "--data", str(tiny_data), "--cumulative-at", "0",
+                        "--out", str(tmp_path / "no_ver.pt")], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "precision in (0, 1)" in p.stderr and not (tmp_path / "no_ver.pt").exists()
     boxes = Detector(verifier=ver).detect(rgb, depth, threshold=0.0)
     assert all(0.0 <= b.score <= 1.0 for b in boxes)
     # it crops the detector's input: beside a detector of another height channel it is refused

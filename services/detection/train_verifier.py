@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from services.detection import model as D
 from services.detection import verifier as V
 from services.detection.boxes import iou, suppress_overlaps
-from services.detection.train import MATCH_IOU, isotonic, load_split, read_frame
+from services.detection.train import MATCH_IOU, isotonic, load_split, lowest_raw_at_precision, read_frame, with_step_at
 from services.nets import set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
 from services.nets.training import step as train_step
@@ -121,9 +121,13 @@ def probabilities(net: V.KnotVerifier, p: Proposals, batch: int = 256) -> np.nda
 
 
 def train(data, val, detector_weights: Path, out: Path, steps: int, batch: int, lr: float, seed: int, threads: int,
-          hold_out: tuple[int, ...] = (), calibrate_on: str = "generated", log=print) -> dict:
+          hold_out: tuple[int, ...] = (), calibrate_on: str = "generated", cumulative_at: float | None = None,
+          log=print) -> dict:
     from services.detection.__main__ import Detector
     from tqdm import tqdm
+
+    if cumulative_at is not None and not 0.0 < cumulative_at < 1.0:
+        raise ValueError(f"--cumulative-at is a precision in (0, 1), not {cumulative_at}")
 
     set_threads(threads)
     torch.manual_seed(seed)
@@ -159,12 +163,16 @@ def train(data, val, detector_weights: Path, out: Path, steps: int, batch: int, 
     prob = probabilities(net, cal)
     keep, true = kept_and_true(prob, cal)
     calibration = isotonic(prob[keep], true[keep])
+    step = lowest_raw_at_precision(prob[keep], true[keep], cumulative_at) if cumulative_at is not None else None
+    if step is not None:  # as `sgtm train detection --cumulative-at`: the step to P where P of the boxes above are true
+        calibration = with_step_at(calibration, step, cumulative_at)
     score = D.Calibration({"knot": calibration})("knot", prob)
     before = detector.calib("knot", cal.raw)
     meta = {"detector": str(detector_weights), "height_ref": detector.model.cfg.height_ref,
             "train_frames": len(train_s), "calibration_frames": len(cal_s),
             "train_proposals": len(tr.raw), "train_non_knots": int((~tr.knot).sum()), "steps": steps, "batch": batch,
             "seed": seed, "seconds": round(time.time() - t0), "data": data, "val": val, "calibrated_on": calibrate_on,
+            "cumulative_at": cumulative_at, "cumulative_step_at_probability": None if step is None else round(step, 6),
             "calibration_at_0.99": at_threshold(score, cal, 0.99),
             "calibration_at_0.99_detector_alone": at_threshold(before, cal, 0.99, suppress=False)}
     V.save(net, calibration, out, meta)
@@ -178,13 +186,17 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibrate-on", choices=("all", "generated"), default="generated",
                    help="held-out frames the knot score is calibrated on: all, or only generated states "
                         "(initial and after random primitives, not those of recorded rollouts)")
+    p.add_argument("--cumulative-at", type=float, default=None, metavar="P",
+                   help="move the knot score's calibrated step to P down to the lowest verifier probability of a true "
+                        "kept box at which P of the kept boxes at or above it are true on the held-out frames (as "
+                        "`sgtm train detection --cumulative-at`)")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
         train(args.data, args.val, Path(args.detector), Path(args.out), args.steps, args.batch, args.lr, args.seed,
-              args.threads, args.hold_out, args.calibrate_on)
-    except FileNotFoundError as e:
+              args.threads, args.hold_out, args.calibrate_on, args.cumulative_at)
+    except (FileNotFoundError, ValueError) as e:
         print(f"sgtm train verifier: {e}", file=sys.stderr)
         return 2
     return 0
