@@ -388,8 +388,10 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     import socket
 
+    from orchestrator.stack import interrupt_on_sigterm
     from services.bus import Bus
 
+    interrupt_on_sigterm()  # a `kill` stops the services this starts too, as Ctrl-C does
     try:
         scenes = cached_scenes(args.scenes, args.n, args.seed, args.width, args.height, args.jobs)
     except ValueError as e:
@@ -407,6 +409,9 @@ def run(args) -> int:
         with Bus(endpoint, cell="eval", name="eval", connect_timeout=30) as bus:
             bus.wait_for(["detection", "tracing", "cagepinch"], timeout=120)
             d = summary(evaluate(scenes, bus, args.untie))
+    except KeyboardInterrupt:
+        print("sgtm eval perception: interrupted; the services it started are stopped", file=sys.stderr)
+        return 130
     finally:
         for p in reversed(procs):
             p.terminate()

@@ -127,7 +127,14 @@ def regress(path: str, bus_endpoint: str | None = None, cell: str | None = None,
 
 
 def main(args) -> int:
-    res = regress(args.file, args.bus, args.cell)
+    from orchestrator.stack import interrupt_on_sigterm
+
+    interrupt_on_sigterm()  # a `kill` stops the services regress starts too, as Ctrl-C does
+    try:
+        res = regress(args.file, args.bus, args.cell)
+    except KeyboardInterrupt:
+        print("sgtm replay regress: interrupted; the services it started are stopped", file=sys.stderr)
+        return 130
     d = {"requests": res.cases, "per_service": res.per_service, "differences": len(res.differences),
          "missing_replies": res.missing_replies, "diffs": res.differences}
     if args.json:

@@ -4,6 +4,7 @@ the figures as JSON, the states it made kept and equal to the same states made a
 from __future__ import annotations
 
 import json
+import os
 import pickle
 import subprocess
 
@@ -47,3 +48,43 @@ def test_eval_perception_refuses_training_seeds():
     out = subprocess.run([PY, "-m", "orchestrator.cli", "eval", "perception", "--n", "2", "--seed", "5"], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "1,000,000" in out.stderr
+
+
+
+def _state(pid: int) -> tuple[str, int] | None:
+    """(state letter, parent PID) of a process, None when it is gone."""
+    try:
+        fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return fields[0], int(fields[1])
+
+
+def _children_of(pid: int) -> list[int]:
+    """PIDs of the live processes whose parent is `pid`."""
+    return [int(d) for d in os.listdir("/proc") if d.isdigit() and (st := _state(int(d))) and st[1] == pid and st[0] != "Z"]
+
+
+def test_sigterm_to_eval_perception_stops_the_services_it_started(tmp_path):
+    """A `kill` of the evaluation (a job scheduler's stop) must not leave its router and
+    services running on their bus."""
+    import signal
+    import time
+
+    from tests.conftest import spawn, stop
+
+    ev = spawn([PY, "-m", "orchestrator.cli", "eval", "perception", "--n", "3", "--untie", "1", "--jobs", "2",
+                "--scenes", str(tmp_path / "states.pkl")], env={"SGTM_TORCH_THREADS": "1"})
+    t0 = time.monotonic()
+    while len(_children_of(ev.pid)) < 4 and time.monotonic() - t0 < 300:  # the router and three services
+        assert ev.poll() is None, stop(ev)[-3000:]
+        time.sleep(0.1)
+    started = _children_of(ev.pid)
+    assert len(started) >= 4, "the evaluation started no services"
+    out = stop(ev, signal.SIGTERM, timeout=120)
+    assert ev.returncode == 130 and "interrupted" in out, out[-3000:]
+    alive = lambda: [p for p in started if (st := _state(p)) and st[0] != "Z"]  # noqa: E731
+    t0 = time.monotonic()
+    while alive() and time.monotonic() - t0 < 30:
+        time.sleep(0.2)
+    assert not alive(), "services left running after SIGTERM"
