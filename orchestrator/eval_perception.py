@@ -320,12 +320,22 @@ def print_table(d: dict) -> None:
 def start_services(endpoint: str, cell: str, extra: dict[str, list[str]]) -> list[subprocess.Popen]:
     """A router and the three perception services (with `extra` arguments each) on a bus of their own."""
     env = os.environ | {"SGTM_BUS": endpoint, "SGTM_CELL": cell, "PYTHONUNBUFFERED": "1", "SGTM_TORCH_THREADS": "1"}
-    procs = [subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "bus", "--bus", endpoint], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
-    for name in ("detection", "tracing", "cagepinch"):
-        procs.append(subprocess.Popen([sys.executable, "-m", f"services.{name}", *extra.get(name, [])], env=env,
-                                      stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    cmds = [[sys.executable, "-m", "orchestrator.cli", "bus", "--bus", endpoint]]
+    cmds += [[sys.executable, "-m", f"services.{name}", *extra.get(name, [])] for name in ("detection", "tracing", "cagepinch")]
+    procs: list[subprocess.Popen] = []
+    try:
+        for cmd in cmds:
+            procs.append(subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    except BaseException:  # interrupted half way: leave none of them running
+        stop_services(procs)
+        raise
     return procs
+
+
+def stop_services(procs: list[subprocess.Popen]) -> None:
+    for p in reversed(procs):
+        p.terminate()
+        p.wait(30)
 
 
 def world_version() -> str:
@@ -404,8 +414,9 @@ def run(args) -> int:
              + (["--verifier"] if args.verifier else []),
              "cagepinch": (["--weights", args.cagepinch_weights] if args.cagepinch_weights else [])
              + (["--kappa", str(args.kappa)] if args.kappa is not None else [])}
-    procs = start_services(endpoint, "eval", extra)
+    procs: list[subprocess.Popen] = []
     try:
+        procs = start_services(endpoint, "eval", extra)
         with Bus(endpoint, cell="eval", name="eval", connect_timeout=30) as bus:
             bus.wait_for(["detection", "tracing", "cagepinch"], timeout=120)
             d = summary(evaluate(scenes, bus, args.untie))
@@ -413,9 +424,7 @@ def run(args) -> int:
         print("sgtm eval perception: interrupted; the services it started are stopped", file=sys.stderr)
         return 130
     finally:
-        for p in reversed(procs):
-            p.terminate()
-            p.wait(30)
+        stop_services(procs)
     d |= {"n": args.n, "seed": args.seed}
     print(json.dumps(d)) if args.json else print_table(d)
     return 0

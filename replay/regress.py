@@ -97,7 +97,7 @@ def regress(path: str, bus_endpoint: str | None = None, cell: str | None = None,
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             bus_endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-        from orchestrator.eval_perception import start_services
+        from orchestrator.eval_perception import start_services, stop_services
 
         cell = "regress"
         procs = start_services(bus_endpoint, cell, {})
@@ -120,9 +120,8 @@ def regress(path: str, bus_endpoint: str | None = None, cell: str | None = None,
                 elif c.recorded is not None and (fields := diff(c.recorded, now)):
                     res.differences.append({"cell": c.cell, "service": c.service, "id": c.request.id, "fields": fields})
     finally:
-        for p in reversed(procs):
-            p.terminate()
-            p.wait(30)
+        if procs:
+            stop_services(procs)
     return res
 
 

@@ -60,9 +60,18 @@ def _state(pid: int) -> tuple[str, int] | None:
     return fields[0], int(fields[1])
 
 
-def _children_of(pid: int) -> list[int]:
-    """PIDs of the live processes whose parent is `pid`."""
-    return [int(d) for d in os.listdir("/proc") if d.isdigit() and (st := _state(int(d))) and st[1] == pid and st[0] != "Z"]
+def _services_of(pid: int) -> list[int]:
+    """PIDs of the live router and services whose parent is `pid` (not the workers that make
+    the states)."""
+    def is_service(d: str) -> bool:
+        try:
+            cmd = open(f"/proc/{d}/cmdline", "rb").read().split(b"\0")
+        except OSError:
+            return False
+        return any(c.startswith(b"services.") for c in cmd) or b"bus" in cmd
+
+    return [int(d) for d in os.listdir("/proc")
+            if d.isdigit() and (st := _state(int(d))) and st[1] == pid and st[0] != "Z" and is_service(d)]
 
 
 def test_sigterm_to_eval_perception_stops_the_services_it_started(tmp_path):
@@ -76,10 +85,10 @@ def test_sigterm_to_eval_perception_stops_the_services_it_started(tmp_path):
     ev = spawn([PY, "-m", "orchestrator.cli", "eval", "perception", "--n", "3", "--untie", "1", "--jobs", "2",
                 "--scenes", str(tmp_path / "states.pkl")], env={"SGTM_TORCH_THREADS": "1"})
     t0 = time.monotonic()
-    while len(_children_of(ev.pid)) < 4 and time.monotonic() - t0 < 300:  # the router and three services
+    while len(_services_of(ev.pid)) < 4 and time.monotonic() - t0 < 300:  # the router and three services
         assert ev.poll() is None, stop(ev)[-3000:]
         time.sleep(0.1)
-    started = _children_of(ev.pid)
+    started = _services_of(ev.pid)
     assert len(started) >= 4, "the evaluation started no services"
     out = stop(ev, signal.SIGTERM, timeout=120)
     assert ev.returncode == 130 and "interrupted" in out, out[-3000:]
