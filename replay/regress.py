@@ -88,6 +88,7 @@ def regress(path: str, bus_endpoint: str | None = None, cell: str | None = None,
     services started for it on a private bus."""
     from tqdm import tqdm
 
+    from orchestrator.eval_perception import start_services, stop_services
     from services.bus import Bus, BusError
 
     todo = cases(path)
@@ -97,8 +98,6 @@ def regress(path: str, bus_endpoint: str | None = None, cell: str | None = None,
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             bus_endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
-        from orchestrator.eval_perception import start_services, stop_services
-
         cell = "regress"
         procs = start_services(bus_endpoint, cell, {})
     try:
@@ -120,8 +119,7 @@ def regress(path: str, bus_endpoint: str | None = None, cell: str | None = None,
                 elif c.recorded is not None and (fields := diff(c.recorded, now)):
                     res.differences.append({"cell": c.cell, "service": c.service, "id": c.request.id, "fields": fields})
     finally:
-        if procs:
-            stop_services(procs)
+        stop_services(procs)
     return res
 
 

@@ -248,6 +248,12 @@ def evaluate(preds, samples, threshold: float) -> dict:
     return res
 
 
+def check_precision(cumulative_at: float | None) -> None:
+    """`--cumulative-at` is a precision strictly between 0 and 1 (or not given)."""
+    if cumulative_at is not None and not 0.0 < cumulative_at < 1.0:
+        raise ValueError(f"--cumulative-at is a precision in (0, 1), not {cumulative_at}")
+
+
 def lowest_raw_at_precision(raw: np.ndarray, y: np.ndarray, precision: float) -> float | None:
     """The lowest raw score of a true box such that `precision` of the boxes scored that or
     more are true (None when there is none)."""
@@ -313,8 +319,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
           threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), calibrate_on: str = "all",
           calibrate_kept: bool = False, add_stage: int = 0, add_blocks: tuple[int, ...] = (),
           height_ref: str | None = None, cumulative_at: float | None = None, log=print) -> dict:
-    if cumulative_at is not None and not 0.0 < cumulative_at < 1.0:
-        raise ValueError(f"--cumulative-at is a precision in (0, 1), not {cumulative_at}")
+    check_precision(cumulative_at)
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)

@@ -24,7 +24,8 @@ import torch.nn.functional as F
 from services.detection import model as D
 from services.detection import verifier as V
 from services.detection.boxes import iou, suppress_overlaps
-from services.detection.train import MATCH_IOU, isotonic, load_split, lowest_raw_at_precision, read_frame, with_step_at
+from services.detection.train import (MATCH_IOU, check_precision, isotonic, load_split, lowest_raw_at_precision, read_frame,
+                                      with_step_at)
 from services.nets import set_threads
 from services.nets.training import add_common_args, cosine_with_warmup, split_held_out
 from services.nets.training import step as train_step
@@ -126,9 +127,7 @@ def train(data, val, detector_weights: Path, out: Path, steps: int, batch: int, 
     from services.detection.__main__ import Detector
     from tqdm import tqdm
 
-    if cumulative_at is not None and not 0.0 < cumulative_at < 1.0:
-        raise ValueError(f"--cumulative-at is a precision in (0, 1), not {cumulative_at}")
-
+    check_precision(cumulative_at)
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
