@@ -241,7 +241,8 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
             if not knots:
                 continue
             t = time.perf_counter()
-            tr = bus.call("tracing", m.TraceRequest(id="", frame=sc.frame, start=centre(eb.box), mode="knot", targets=knots), timeout=60)
+            tr = bus.call("tracing", m.TraceRequest(id="", frame=sc.frame, start=centre(eb.box), mode="knot", targets=knots,
+                                                     possible_knots=det.possible_knots), timeout=60)
             res.latency["tracing"].append((time.perf_counter() - t) * 1e3)
             want = first_knot_from(sc, e)
             hit = knots[tr.target] if tr.target >= 0 else None

@@ -85,7 +85,8 @@ class Cell(Protocol):
 
     def frame(self) -> m.CameraFrame: ...
     def detect(self, frame: m.CameraFrame, threshold: float | None = None) -> m.DetectResult: ...
-    def trace(self, frame: m.CameraFrame, start, mode: str, targets: list[m.Box]) -> m.TraceResult: ...
+    def trace(self, frame: m.CameraFrame, start, mode: str, targets: list[m.Box],
+              possible_knots: list[m.Box] = ()) -> m.TraceResult: ...
     def cagepinch(self, frame: m.CameraFrame, box, tail, members: int) -> m.CagePinchResult: ...
     def move(self, command: m.Message) -> m.PrimitiveResult: ...
     def decide(self, decision: m.PolicyDecision) -> None: ...
@@ -146,10 +147,12 @@ class Policy:
         det = self.cell.detect(frame)
         ends = sorted((b for b in det.boxes if b.cls == "endpoint"), key=lambda b: -b.score)[:2]
         knots = [b for b in det.boxes if b.cls == "knot"]
+        possible = det.possible_knots  # not acted on, but a knot trace through one is uncertain
         seen = f"{len(ends)} endpoint(s), {len(knots)} knot(s)"
         if not knots and self.doubt and len(ends) == 2 and self.cfg.view_floor is not None:
             # the last verification doubted: act on the knots seen at a lower score
-            knots = [b for b in self.cell.detect(frame, self.cfg.doubt_floor).boxes if b.cls == "knot"]
+            low = self.cell.detect(frame, self.cfg.doubt_floor)
+            knots, possible = [b for b in low.boxes if b.cls == "knot"], low.possible_knots
             seen += f", {len(knots)} at score {self.cfg.doubt_floor} after a doubtful verification"
         if not knots and self.traced_boxes and len(ends) == 2:
             # nothing has moved since the verification traced a knot the detector misses
@@ -162,7 +165,7 @@ class Policy:
             return self._expose(frame, "one-endpoint-no-knot:exposure", seen)
         if not knots:
             return self._verify(frame, ends, seen)
-        return self._untangle(frame, ends, knots, seen)
+        return self._untangle(frame, ends, knots, possible, seen)
 
     # --- branches ---------------------------------------------------------------------------
 
@@ -187,8 +190,8 @@ class Policy:
             out.decision = replace(d, detail=f"{d.detail}; motion: {results[-1].reason}")
         return out
 
-    def _untangle(self, frame, ends, knots, seen) -> StepOutcome:
-        traces = [(e, self.cell.trace(frame, centre(e.box), "knot", knots)) for e in ends]
+    def _untangle(self, frame, ends, knots, possible, seen) -> StepOutcome:
+        traces = [(e, self.cell.trace(frame, centre(e.box), "knot", knots, possible)) for e in ends]
         reaching = [(e, t) for e, t in traces if t.target >= 0 and t.paths]
         certain = [(e, t) for e, t in reaching if t.status == "TRACE_CERTAIN"]
         statuses = ", ".join(t.status for _, t in traces)

@@ -84,9 +84,9 @@ class BusCell:
     def detect(self, frame: m.CameraFrame, threshold: float | None = None) -> m.DetectResult:
         return self.call("detection", m.DetectRequest(id="", frame=frame, threshold=threshold))
 
-    def trace(self, frame, start, mode, targets) -> m.TraceResult:
+    def trace(self, frame, start, mode, targets, possible_knots=()) -> m.TraceResult:
         return self.call("tracing", m.TraceRequest(id="", frame=frame, start=tuple(map(float, start)), mode=mode,
-                                                   targets=list(targets)))
+                                                   targets=list(targets), possible_knots=list(possible_knots)))
 
     def cagepinch(self, frame, box, tail, members: int) -> m.CagePinchResult:
         return self.call("cagepinch", m.CagePinchRequest(id="", frame=frame, crop_box=tuple(box), trace_tail=list(tail),

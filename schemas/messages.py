@@ -100,6 +100,9 @@ class DetectResult(Message, kw_only=True, tag="DetectResult/1"):
     frame_seq: int
     boxes: list[Box]
     threshold: float
+    # knot boxes scored below the threshold, down to the service's possible-knot floor: too
+    # doubtful to act on, but a knot trace through one of them is uncertain
+    possible_knots: list[Box] = []
 
 
 # --- tracing --------------------------------------------------------------------------------
@@ -113,6 +116,7 @@ class TraceRequest(Message, kw_only=True, tag="TraceRequest/1"):
     start: Pixel
     mode: Literal["knot", "endpoint", "cable"]
     targets: list[Box] = []  # knot and cable mode: stop on entering one of these
+    possible_knots: list[Box] = []  # knot mode: a best path through one of these is uncertain
 
 
 class TraceResult(Message, kw_only=True, tag="TraceResult/1"):

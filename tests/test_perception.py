@@ -98,6 +98,25 @@ def test_default_knot_boxes_are_one_per_knot_and_scored_by_the_calibration(heldo
     assert all(iou(a.box, b.box) <= NMS_IOU for i, a in enumerate(got) for b in got[i + 1:])
 
 
+def test_possible_knots_are_the_kept_knot_boxes_below_the_threshold(heldout_scenes):
+    """The reply's possible knots are the knot boxes kept at the possible-knot floor that score
+    below the threshold; listing them leaves the boxes at the threshold as they were."""
+    from services.detection.__main__ import POSSIBLE_KNOT_FLOOR, Detector
+
+    with_possible, without = Detector(), Detector(possible_floor=1.0)
+    n_possible = 0
+    for frame, _, _ in heldout_scenes:
+        rgb, depth = frame.rgb.numpy(), frame.depth.numpy()
+        boxes, possible = with_possible.detect_with_possible(rgb, depth)
+        assert without.detect_with_possible(rgb, depth) == (boxes, [])
+        at_floor = with_possible.detect(rgb, depth, threshold=POSSIBLE_KNOT_FLOOR)
+        assert [b for b in at_floor if b.cls == "knot" and b.score < 0.99] == possible
+        assert [b for b in at_floor if b.score >= 0.99] == boxes
+        assert all(b.cls == "knot" and POSSIBLE_KNOT_FLOOR <= b.score < 0.99 for b in possible)
+        n_possible += len(possible)
+    assert n_possible >= 1
+
+
 def test_overlapping_knot_boxes_keep_the_best():
 
     boxes = [(0, 0, 10, 10), (1, 1, 11, 11), (30, 30, 40, 40), (0, 0, 10, 5)]
@@ -205,7 +224,7 @@ def test_height_channel_reads_the_cable_above_the_table(heldout_scenes):
 
 
 def test_weights_say_what_their_height_channel_is_measured_from():
-    assert D.load()[0].cfg.height_ref == "median" and C.load().height_ref == "median"  # as the shipped ones were trained
+    assert D.load()[0].cfg.height_ref == "table" and C.load().height_ref == "median"  # as the shipped ones were trained
     assert D.CenterNetLite().cfg.height_ref == "table"
 
 
@@ -234,6 +253,7 @@ def test_detection_and_cagepinch_services_over_the_bus(router, heldout_scenes):
             r2 = bus.call("detection", s.DetectRequest(id="d:2", frame=frame), timeout=60)
             same = lambda r: s.encode(msgspec.structs.replace(r, id="", stamp_ns=0))  # noqa: E731
             assert isinstance(r1, s.DetectResult) and same(r1) == same(r2) and r1.threshold == 0.99
+            assert all(b.cls == "knot" and b.score < 0.99 for b in r1.possible_knots)
             k = gt.knot_list[0]
             req = s.CagePinchRequest(id="c:1", frame=frame, crop_box=k.box_px,
                                      trace_tail=[tuple(p) for p in px[max(0, k.arc[0] - 10): k.arc[0] + 1]], want_heatmaps=True)

@@ -90,7 +90,7 @@ class ScriptedCell:
         self.detect_thresholds.append(threshold)
         return m.DetectResult(id="", frame_seq=1, boxes=self.detections.pop(0) if self.detections else [], threshold=0.99)
 
-    def trace(self, frame, start, mode, targets):
+    def trace(self, frame, start, mode, targets, possible_knots=()):
         self.trace_modes.append(mode)
         if mode == "endpoint":  # a grasp point 5 cm down the cable from the endpoint
             u, v = start

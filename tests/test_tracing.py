@@ -43,6 +43,37 @@ def test_certain_traces_reach_the_knot_nearest_the_endpoint(scenes):
     assert certain >= 3  # most traces on clean initial states are certain
 
 
+def test_a_trace_through_a_possible_knot_is_uncertain(heldout_scenes):
+    """A first knot the detector was unsure of (a possible knot, not a target): the trace goes
+    through it to the next knot, and is then uncertain, not certain at the wrong knot."""
+    tracer = Tracer()
+    flipped = 0
+    for frame, gt, _ in heldout_scenes:
+        ks = gt.knot_list
+        if len(ks) < 2:
+            continue
+        for e, (uv, vis) in enumerate(zip(gt.endpoints_px, gt.endpoints_visible)):
+            first = min(range(len(ks)), key=lambda i: ks[i].arc[0]) if e == 0 else max(range(len(ks)), key=lambda i: ks[i].arc[1])
+            if not vis:
+                continue
+            others = [k.box_px for i, k in enumerate(ks) if i != first]
+            missed = _request(frame, uv, "knot", others)
+            blind = trace_request(tracer, missed)
+            warned = trace_request(tracer, msgspec.structs.replace(
+                missed, possible_knots=[s.Box(cls="knot", box=tuple(ks[first].box_px), score=0.9)]))
+            b = ks[first].box_px
+            through = blind.paths and any(b[0] <= u <= b[2] and b[1] <= v <= b[3] for u, v in blind.paths[blind.best][:-1])
+            assert warned.paths == blind.paths  # the same search: only the verdict may differ
+            if through and blind.status == "TRACE_CERTAIN":
+                assert warned.status == "TRACE_UNCERTAIN" and "possible knot 0" in warned.reason, warned.reason
+                flipped += 1
+            elif through:
+                assert warned.status == "TRACE_UNCERTAIN"
+            else:  # a possible knot off the best path changes nothing
+                assert warned.status == blind.status
+    assert flipped >= 1  # some traces were certain at the wrong knot without the possible knot
+
+
 def test_endpoint_mode_stops_about_5_cm_down_the_cable(scenes):
     tracer = Tracer()
     frame, gt, px = scenes[0]

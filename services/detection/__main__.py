@@ -6,6 +6,11 @@ that a simple loop of cable fills and the weaker of two boxes on one knot
 (services/detection/knotfilter.py). With `--verifier`, a
 knot box's score is the knot verifier's (services/detection/verifier.py), a second network
 that looks at the box alone; off by default (see the README).
+
+The reply also lists the possible knots: knot boxes scored below the threshold down to
+`--possible-floor` (0.3), kept as the others are (one per knot, no simple loop). The policy
+does not act on them, but a knot trace that passes through one is uncertain
+(services/tracing/tracer.py).
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from services.nets import channels_last, for_inference, set_threads
 
 OPERATING_THRESHOLD = 0.99
 PROPOSAL_RAW = 0.1  # the verifier sees knot boxes of this raw score or more (each costs time)
+POSSIBLE_KNOT_FLOOR = 0.3  # knot boxes from this score up to the threshold are possible knots (chosen on held-out frames, see the README)
 
 
 class Detector:
@@ -34,10 +40,11 @@ class Detector:
     the knot verifier, which then gives knot boxes their scores."""
 
     def __init__(self, weights: Path = D.WEIGHTS, threshold: float = OPERATING_THRESHOLD, loop_filter: bool = True,
-                 verifier: Path | None = None):
+                 verifier: Path | None = None, possible_floor: float = POSSIBLE_KNOT_FLOOR):
         model, self.calib, self.meta = D.load(weights)
         self.model = for_inference(model)
         self.threshold = threshold
+        self.possible_floor = possible_floor
         self.loop_filter = loop_filter
         self.verifier = V.Verifier(verifier) if verifier is not None else None
         if self.verifier is not None and self.verifier.height_ref != model.cfg.height_ref:
@@ -65,35 +72,52 @@ class Detector:
         """The network's knot boxes of raw score `floor` or more, as (box, raw score), best first."""
         return [(box, raw) for cls, box, raw in D.decode(out, D.Calibration(), floor, self.model.cfg.max_boxes) if cls == "knot"]
 
-    @torch.inference_mode()
     def detect(self, rgb, depth, threshold: float | None = None) -> list[m.Box]:
+        """The boxes scored `threshold` (default: the operating threshold) or more."""
+        return self.detect_with_possible(rgb, depth, threshold)[0]
+
+    @torch.inference_mode()
+    def detect_with_possible(self, rgb, depth, threshold: float | None = None) -> tuple[list[m.Box], list[m.Box]]:
+        """The boxes scored `threshold` or more, and the possible knots: knot boxes scored from
+        the possible-knot floor up to below it. Both are kept together (one box per knot, no
+        simple loop), so the first list is what it would be alone: a box at the threshold is
+        only ever dropped for a better one."""
         thr = self.threshold if threshold is None else threshold
+        floor = min(thr, self.possible_floor)
         x, out = self._forward(rgb, depth)
         endpoints = [f for f in D.decode(out, self.calib, thr, self.model.cfg.max_boxes) if f[0] == "endpoint"]
         if self.verifier is None:  # the detector's calibrated scores; one box per knot, no simple loops
             cands = self._raw_knots(out, 0.0)
             scores = self.calib("knot", np.array([r for _, r in cands], float))
-            # the loop filter on those above the threshold only; the calibration keeps the raw order
-            knots = kept_knots(rgb, [(b, float(sc)) for (b, _), sc in zip(cands, scores) if sc >= thr], self.loop_filter)
+            # the loop filter on those above the floor only; the calibration keeps the raw order
+            knots = kept_knots(rgb, [(b, float(sc)) for (b, _), sc in zip(cands, scores) if sc >= floor], self.loop_filter)
         else:  # every proposal scored by the verifier, as it was trained; one box per knot
             cands = self._knots(out, rgb)
             boxes = [b for b, _ in cands]
             scores = self.verifier.scores(x, boxes, [r for _, r in cands])
-            knots = [(boxes[i], float(scores[i])) for i in suppress_overlaps(boxes, scores) if scores[i] >= thr]
-        found = endpoints + [("knot", box, sc) for box, sc in knots]
-        return [m.Box(cls=cls, box=tuple(round(float(v), 2) for v in box), score=round(score, 6)) for cls, box, score in found]
+            knots = [(boxes[i], float(scores[i])) for i in suppress_overlaps(boxes, scores) if scores[i] >= floor]
+        found = endpoints + [("knot", box, sc) for box, sc in knots if sc >= thr]
+        possible = [("knot", box, sc) for box, sc in knots if sc < thr]
+        return _boxes(found), _boxes(possible)
 
     def __call__(self, req: m.DetectRequest) -> m.DetectResult:
         f = req.frame
-        boxes = self.detect(f.rgb.numpy(), f.depth.numpy(), req.threshold)
+        boxes, possible = self.detect_with_possible(f.rgb.numpy(), f.depth.numpy(), req.threshold)
         return m.DetectResult(id=req.id, frame_seq=f.seq, boxes=boxes,
-                              threshold=self.threshold if req.threshold is None else req.threshold)
+                              threshold=self.threshold if req.threshold is None else req.threshold, possible_knots=possible)
+
+
+def _boxes(found) -> list[m.Box]:
+    return [m.Box(cls=cls, box=tuple(round(float(v), 2) for v in box), score=round(score, 6)) for cls, box, score in found]
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default=str(D.WEIGHTS))
     p.add_argument("--threshold", type=float, default=OPERATING_THRESHOLD, help="calibrated score threshold (the paper's 0.99)")
     p.add_argument("--no-loop-filter", action="store_true", help="keep knot boxes that a simple loop fills")
+    p.add_argument("--possible-floor", type=float, default=POSSIBLE_KNOT_FLOOR, metavar="SCORE",
+                   help="knot boxes from this score up to the threshold are replied as possible knots "
+                        f"(default {POSSIBLE_KNOT_FLOOR}; 1 for none)")
     p.add_argument("--verifier", nargs="?", const=str(V.WEIGHTS), default=None, metavar="WEIGHTS",
                    help="score knot boxes by the knot verifier (`sgtm train verifier`; without WEIGHTS the shipped "
                         "ones); by default the detector's calibration scores them")
@@ -104,7 +128,7 @@ def make_handler(args, bus):
     set_threads(args.threads)
     try:
         return Detector(Path(args.weights), args.threshold, not args.no_loop_filter,
-                        Path(args.verifier) if args.verifier else None)
+                        Path(args.verifier) if args.verifier else None, args.possible_floor)
     except FileNotFoundError as e:
         raise SystemExit(f"detection: {e}")
 

@@ -5,7 +5,10 @@ by successor points that do not turn sharply from its direction. A path ends on 
 target box (knot mode), after a fixed length along the cable (endpoint mode), or where the
 cable ends (a dead end). A box is fitted to the end points of all final paths: wider than 24 px
 (knot mode) or 12 px (endpoint mode) in frames of the paper's 1032 px width (scaled with the
-frame's width) gives TRACE_UNCERTAIN; otherwise TRACE_CERTAIN with the best path.
+frame's width) gives TRACE_UNCERTAIN; otherwise TRACE_CERTAIN with the best path. In knot
+mode, a best path that passes through a possible knot (a knot box the detector scored below its
+operating threshold) before its target is TRACE_UNCERTAIN too: the knot first from the start
+may be the one the detector was unsure of, and the target the one after it.
 
 Cable mode is knot mode for a whole-cable trace, from one endpoint into the other's box (the
 policy's check on DONE, orchestrator/traced_topology.py): each path branches more, a path that
@@ -120,8 +123,10 @@ class Tracer:
         mode: str,
         targets: list[tuple[float, float, float, float]] = (),
         metres_per_px: float | np.ndarray = 0.002,
+        possible_knots: list[tuple[float, float, float, float]] = (),
     ) -> TraceOutput:
-        """Trace from `start` (u, v). `metres_per_px` is a scalar or an H x W map (from depth)."""
+        """Trace from `start` (u, v). `metres_per_px` is a scalar or an H x W map (from depth).
+        `possible_knots` (knot mode): boxes the best path must not pass through to be certain."""
         cfg = self.cfg
         h, w = rgb.shape[:2]
         scale = w / PAPER_WIDTH_PX
@@ -219,12 +224,16 @@ class Tracer:
         limit_px = (cfg.endpoint_box_px if mode == "endpoint" else cfg.knot_box_px) * scale
         wide = max(end_box[2] - end_box[0], end_box[3] - end_box[1]) > limit_px
         best = finals[0]
-        status = "TRACE_UNCERTAIN" if wide or (targeted and best.done != "target") else "TRACE_CERTAIN"
+        passed = next((i for i, b in enumerate(possible_knots) if any(_in_box(tuple(p), b) for p in best.pts[:-1])), -1) \
+            if mode == "knot" else -1
+        status = "TRACE_UNCERTAIN" if wide or (targeted and best.done != "target") or passed >= 0 else "TRACE_CERTAIN"
         reason = ""
         if targeted and best.done != "target":
             reason = "no path reached a target box"
         elif wide:
             reason = f"final paths end {end_box[2] - end_box[0]:.0f} x {end_box[3] - end_box[1]:.0f} px apart (limit {limit_px:.0f})"
+        elif passed >= 0:
+            reason = f"the best path passes through possible knot {passed} before its target"
         return TraceOutput(status, finals, 0, end_box, target=best.target, reason=reason, steps=steps, mask=mask)
 
     @staticmethod
