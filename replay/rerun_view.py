@@ -1,6 +1,6 @@
 """`sgtm replay view FILE --out FILE.rrd`: a recorded rollout as a rerun recording.
 
-Frames (RGB and depth), detected boxes, traces as line strips, cage and pinch points and
+Frames (RGB and depth), detected boxes (possible knots dimmer), traces as line strips, cage and pinch points and
 heatmaps, the policy's decisions and the motion results as text, and the knot count over time
 (ground truth) as a plot, on the recording's log time and on the rollout's step, with a
 blueprint that lays them out. Open it with `rerun FILE.rrd`.
@@ -17,7 +17,7 @@ from schemas import codec, keys
 from schemas import messages as m
 from schemas.messages import AnyMessage
 
-KNOT_COLOR, ENDPOINT_COLOR = (255, 80, 60), (60, 200, 255)
+KNOT_COLOR, ENDPOINT_COLOR, POSSIBLE_KNOT_COLOR = (255, 80, 60), (60, 200, 255), (150, 110, 60)
 
 
 def blueprint():
@@ -27,7 +27,8 @@ def blueprint():
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial2DView(name="camera: boxes, traces, cage (green) and pinch (magenta)", origin="camera",
-                                  contents=["camera/rgb", "camera/detections", "camera/traces/**", "camera/cagepinch/**"]),
+                                  contents=["camera/rgb", "camera/detections", "camera/possible_knots", "camera/traces/**",
+                                            "camera/cagepinch/**"]),
                 rrb.Spatial2DView(name="depth", origin="camera", contents=["camera/depth"]),
                 row_shares=[3, 1]),
             rrb.Vertical(
@@ -85,7 +86,7 @@ def export(path: str, out: str, cell: str | None = None) -> dict:
         if isinstance(msg, m.CameraFrame) and service == "sensing":
             stream.log("camera/rgb", rr.Image(msg.rgb.numpy()))
             stream.log("camera/depth", rr.DepthImage(msg.depth.numpy(), meter=1.0))
-            for path_ in ("camera/detections", "camera/traces", "camera/cagepinch"):
+            for path_ in ("camera/detections", "camera/possible_knots", "camera/traces", "camera/cagepinch"):
                 stream.log(path_, rr.Clear(recursive=True))
         elif isinstance(msg, m.DetectResult):
             if msg.boxes:
@@ -95,6 +96,12 @@ def export(path: str, out: str, cell: str | None = None) -> dict:
                     colors=[KNOT_COLOR if b.cls == "knot" else ENDPOINT_COLOR for b in msg.boxes]))
             else:
                 stream.log("camera/detections", rr.Clear(recursive=False))
+            if msg.possible_knots:  # not acted on; a knot trace through one is uncertain
+                stream.log("camera/possible_knots", rr.Boxes2D(
+                    array=np.array([b.box for b in msg.possible_knots]), array_format=rr.Box2DFormat.XYXY,
+                    labels=[f"possible knot {b.score:.2f}" for b in msg.possible_knots], colors=POSSIBLE_KNOT_COLOR))
+            else:
+                stream.log("camera/possible_knots", rr.Clear(recursive=False))
         elif isinstance(msg, m.TraceResult) and msg.paths:
             ok = msg.status == "TRACE_CERTAIN"
             stream.log(f"camera/traces/{msg.id.replace(':', '_')}", rr.LineStrips2D(

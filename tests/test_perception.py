@@ -68,17 +68,18 @@ def test_knot_scores_are_the_verifiers(heldout_scenes):
 
     detector = Detector(verifier=V.WEIGHTS)
     assert detector.verifier is not None and detector.verifier.meta["train_proposals"] > 1000
-    frame, _, _ = heldout_scenes[3]  # tier 3: several knots, several proposals
-    rgb, depth = frame.rgb.numpy(), frame.depth.numpy()
-    x, cands = detector.knot_proposals(rgb, depth)
-    assert len(cands) >= 3
-    want = detector.verifier.scores(x, [b for b, _ in cands], [r for _, r in cands])
-    got = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
-    assert sorted(round(float(w), 6) for w in want) != sorted(round(float(detector.calib("knot", r)), 6) for _, r in cands)
-    assert {b.score for b in got} <= {round(float(w), 6) for w in want}
-    assert all(iou(a.box, b.box) <= NMS_IOU for i, a in enumerate(got) for b in got[i + 1:])
-    again = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
-    assert again == got
+    differ = 0
+    for frame, _, _ in heldout_scenes:
+        rgb, depth = frame.rgb.numpy(), frame.depth.numpy()
+        x, cands = detector.knot_proposals(rgb, depth)
+        want = detector.verifier.scores(x, [b for b, _ in cands], [r for _, r in cands])
+        got = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
+        differ += sorted(round(float(w), 6) for w in want) != sorted(round(float(detector.calib("knot", r)), 6) for _, r in cands)
+        assert {b.score for b in got} <= {round(float(w), 6) for w in want}
+        assert all(iou(a.box, b.box) <= NMS_IOU for i, a in enumerate(got) for b in got[i + 1:])
+        again = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
+        assert again == got
+    assert differ >= 1  # the verifier's scores, not the calibration's, on some frames at least
 
 
 def test_default_knot_boxes_are_one_per_knot_and_scored_by_the_calibration(heldout_scenes):

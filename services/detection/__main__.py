@@ -32,7 +32,9 @@ from services.nets import channels_last, for_inference, set_threads
 
 OPERATING_THRESHOLD = 0.99
 PROPOSAL_RAW = 0.1  # the verifier sees knot boxes of this raw score or more (each costs time)
-POSSIBLE_KNOT_FLOOR = 0.3  # knot boxes from this score up to the threshold are possible knots (chosen on held-out frames, see the README)
+# knot boxes from this score up to the threshold are possible knots (chosen on frames held out
+# from the detector's training, see the README)
+POSSIBLE_KNOT_FLOOR = 0.3
 
 
 class Detector:

@@ -112,6 +112,11 @@ def _in_box(p: tuple[float, float], box) -> bool:
     return box[0] <= p[0] <= box[2] and box[1] <= p[1] <= box[3]
 
 
+def _first_box_passed(points: np.ndarray, boxes) -> int:
+    """Index of the first of `boxes` that one of `points` lies in; -1 if none."""
+    return next((i for i, b in enumerate(boxes) if any(_in_box(tuple(p), b) for p in points)), -1)
+
+
 class Tracer:
     def __init__(self, config: TracerConfig | None = None):
         self.cfg = config or TracerConfig()
@@ -224,8 +229,7 @@ class Tracer:
         limit_px = (cfg.endpoint_box_px if mode == "endpoint" else cfg.knot_box_px) * scale
         wide = max(end_box[2] - end_box[0], end_box[3] - end_box[1]) > limit_px
         best = finals[0]
-        passed = next((i for i, b in enumerate(possible_knots) if any(_in_box(tuple(p), b) for p in best.pts[:-1])), -1) \
-            if mode == "knot" else -1
+        passed = _first_box_passed(best.pts[:-1], possible_knots) if mode == "knot" else -1
         status = "TRACE_UNCERTAIN" if wide or (targeted and best.done != "target") or passed >= 0 else "TRACE_CERTAIN"
         reason = ""
         if targeted and best.done != "target":
