@@ -101,20 +101,22 @@ def test_default_knot_boxes_are_one_per_knot_and_scored_by_the_calibration(heldo
 
 def test_possible_knots_are_the_kept_knot_boxes_below_the_threshold(heldout_scenes):
     """The reply's possible knots are the knot boxes kept at the possible-knot floor that score
-    below the threshold; listing them leaves the boxes at the threshold as they were."""
+    below the threshold; listing them leaves the boxes at the threshold as they were. (The
+    initial states' knots score 0.99 or more, so a stricter threshold makes some possible.)"""
     from services.detection.__main__ import POSSIBLE_KNOT_FLOOR, Detector
 
-    with_possible, without = Detector(), Detector(possible_floor=1.0)
     n_possible = 0
-    for frame, _, _ in heldout_scenes:
-        rgb, depth = frame.rgb.numpy(), frame.depth.numpy()
-        boxes, possible = with_possible.detect_with_possible(rgb, depth)
-        assert without.detect_with_possible(rgb, depth) == (boxes, [])
-        at_floor = with_possible.detect(rgb, depth, threshold=POSSIBLE_KNOT_FLOOR)
-        assert [b for b in at_floor if b.cls == "knot" and b.score < 0.99] == possible
-        assert [b for b in at_floor if b.score >= 0.99] == boxes
-        assert all(b.cls == "knot" and POSSIBLE_KNOT_FLOOR <= b.score < 0.99 for b in possible)
-        n_possible += len(possible)
+    for thr in (0.99, 0.9999):
+        with_possible, without = Detector(threshold=thr), Detector(threshold=thr, possible_floor=1.0)
+        for frame, _, _ in heldout_scenes:
+            rgb, depth = frame.rgb.numpy(), frame.depth.numpy()
+            boxes, possible = with_possible.detect_with_possible(rgb, depth)
+            assert without.detect_with_possible(rgb, depth) == (boxes, [])
+            at_floor = with_possible.detect(rgb, depth, threshold=POSSIBLE_KNOT_FLOOR)
+            assert [b for b in at_floor if b.cls == "knot" and b.score < thr] == possible
+            assert [b for b in at_floor if b.score >= thr] == boxes
+            assert all(b.cls == "knot" and POSSIBLE_KNOT_FLOOR <= b.score < thr for b in possible)
+            n_possible += len(possible)
     assert n_possible >= 1
 
 
