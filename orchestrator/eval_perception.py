@@ -385,6 +385,8 @@ def add_parser(sub) -> None:
     q.add_argument("--json", action="store_true")
     q.add_argument("--detection-weights", default=None)
     q.add_argument("--verifier", action="store_true", help="the detection service scores knot boxes by the knot verifier")
+    q.add_argument("--possible-floor", type=float, default=None, metavar="SCORE",
+                   help="the detection service's possible-knot floor: a knot trace through a possible knot is uncertain")
     q.add_argument("--cagepinch-weights", default=None)
     q.add_argument("--kappa", type=float, default=None)
     q.add_argument("--scenes", default=None, metavar="FILE",
@@ -412,7 +414,8 @@ def run(args) -> int:
         s.bind(("127.0.0.1", 0))
         endpoint = f"tcp/127.0.0.1:{s.getsockname()[1]}"
     extra = {"detection": (["--weights", args.detection_weights] if args.detection_weights else [])
-             + (["--verifier"] if args.verifier else []),
+             + (["--verifier"] if args.verifier else [])
+             + (["--possible-floor", str(args.possible_floor)] if args.possible_floor is not None else []),
              "cagepinch": (["--weights", args.cagepinch_weights] if args.cagepinch_weights else [])
              + (["--kappa", str(args.kappa)] if args.kappa is not None else [])}
     procs: list[subprocess.Popen] = []

@@ -101,21 +101,23 @@ def test_default_knot_boxes_are_one_per_knot_and_scored_by_the_calibration(heldo
 
 def test_possible_knots_are_the_kept_knot_boxes_below_the_threshold(heldout_scenes):
     """The reply's possible knots are the knot boxes kept at the possible-knot floor that score
-    below the threshold; listing them leaves the boxes at the threshold as they were. (The
-    initial states' knots score 0.99 or more, so a stricter threshold makes some possible.)"""
-    from services.detection.__main__ import POSSIBLE_KNOT_FLOOR, Detector
+    below the threshold; listing them leaves the boxes at the threshold as they were. None by
+    default. (The initial states' knots score 0.99 or more, so a stricter threshold makes some
+    possible.)"""
+    from services.detection.__main__ import Detector
 
-    n_possible = 0
+    floor, n_possible = 0.3, 0
+    assert Detector().possible_floor == 1.0
     for thr in (0.99, 0.9999):
-        with_possible, without = Detector(threshold=thr), Detector(threshold=thr, possible_floor=1.0)
+        with_possible, without = Detector(threshold=thr, possible_floor=floor), Detector(threshold=thr)
         for frame, _, _ in heldout_scenes:
             rgb, depth = frame.rgb.numpy(), frame.depth.numpy()
             boxes, possible = with_possible.detect_with_possible(rgb, depth)
             assert without.detect_with_possible(rgb, depth) == (boxes, [])
-            at_floor = with_possible.detect(rgb, depth, threshold=POSSIBLE_KNOT_FLOOR)
+            at_floor = with_possible.detect(rgb, depth, threshold=floor)
             assert [b for b in at_floor if b.cls == "knot" and b.score < thr] == possible
             assert [b for b in at_floor if b.score >= thr] == boxes
-            assert all(b.cls == "knot" and POSSIBLE_KNOT_FLOOR <= b.score < thr for b in possible)
+            assert all(b.cls == "knot" and floor <= b.score < thr for b in possible)
             n_possible += len(possible)
     assert n_possible >= 1
 
@@ -227,7 +229,7 @@ def test_height_channel_reads_the_cable_above_the_table(heldout_scenes):
 
 
 def test_weights_say_what_their_height_channel_is_measured_from():
-    assert D.load()[0].cfg.height_ref == "table" and C.load().height_ref == "median"  # as the shipped ones were trained
+    assert D.load()[0].cfg.height_ref == "median" and C.load().height_ref == "median"  # as the shipped ones were trained
     assert D.CenterNetLite().cfg.height_ref == "table"
 
 
