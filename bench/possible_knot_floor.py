@@ -30,7 +30,7 @@ from services.detection.__main__ import Detector  # noqa: E402
 from services.detection.boxes import iou  # noqa: E402
 from services.detection.train import load_split, read_frame  # noqa: E402
 from services.nets import set_threads  # noqa: E402
-from services.tracing.tracer import Tracer, metres_per_pixel  # noqa: E402
+from services.tracing.tracer import Tracer, boxes_passed, metres_per_pixel  # noqa: E402
 
 FLOORS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.7, 0.9)
 LOWEST = min(FLOORS)
@@ -69,7 +69,7 @@ def traces(det: Detector, frames) -> list[tuple[bool, bool, float]]:
             want = E.first_knot_from(sc, e)
             right = t.target >= 0 and want is not None and iou(knots[t.target].box, sc.truth.knot_list[want].box_px) >= 0.5
             pts = t.paths[t.best].pts[:-1] if t.paths else []
-            passed = [b.score for b in possible if any(b.box[0] <= u <= b.box[2] and b.box[1] <= v <= b.box[3] for u, v in pts)]
+            passed = [possible[i].score for i in boxes_passed(pts, [b.box for b in possible])]
             out.append((t.status == "TRACE_CERTAIN", right, max(passed, default=0.0)))
     return out
 

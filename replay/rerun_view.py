@@ -1,8 +1,8 @@
 """`sgtm replay view FILE --out FILE.rrd`: a recorded rollout as a rerun recording.
 
-Frames (RGB and depth), detected boxes (possible knots dimmer), traces as line strips, cage and pinch points and
-heatmaps, the policy's decisions and the motion results as text, and the knot count over time
-(ground truth) as a plot, on the recording's log time and on the rollout's step, with a
+Frames (RGB and depth), detected boxes (possible knots dimmer), traces as line strips, cage and
+pinch points and heatmaps, the policy's decisions and the motion results as text, and the knot
+count over time (ground truth) as a plot, on the recording's log time and on the rollout's step, with a
 blueprint that lays them out. Open it with `rerun FILE.rrd`.
 """
 

@@ -112,9 +112,9 @@ def _in_box(p: tuple[float, float], box) -> bool:
     return box[0] <= p[0] <= box[2] and box[1] <= p[1] <= box[3]
 
 
-def _first_box_passed(points: np.ndarray, boxes) -> int:
-    """Index of the first of `boxes` that one of `points` lies in; -1 if none."""
-    return next((i for i, b in enumerate(boxes) if any(_in_box(tuple(p), b) for p in points)), -1)
+def boxes_passed(points, boxes) -> list[int]:
+    """Indices of the `boxes` that one of `points` (u, v) lies in."""
+    return [i for i, b in enumerate(boxes) if any(_in_box(tuple(p), b) for p in points)]
 
 
 class Tracer:
@@ -229,15 +229,15 @@ class Tracer:
         limit_px = (cfg.endpoint_box_px if mode == "endpoint" else cfg.knot_box_px) * scale
         wide = max(end_box[2] - end_box[0], end_box[3] - end_box[1]) > limit_px
         best = finals[0]
-        passed = _first_box_passed(best.pts[:-1], possible_knots) if mode == "knot" else -1
-        status = "TRACE_UNCERTAIN" if wide or (targeted and best.done != "target") or passed >= 0 else "TRACE_CERTAIN"
+        passed = boxes_passed(best.pts[:-1], possible_knots) if mode == "knot" else []
+        status = "TRACE_UNCERTAIN" if wide or (targeted and best.done != "target") or passed else "TRACE_CERTAIN"
         reason = ""
         if targeted and best.done != "target":
             reason = "no path reached a target box"
         elif wide:
             reason = f"final paths end {end_box[2] - end_box[0]:.0f} x {end_box[3] - end_box[1]:.0f} px apart (limit {limit_px:.0f})"
-        elif passed >= 0:
-            reason = f"the best path passes through possible knot {passed} before its target"
+        elif passed:
+            reason = f"the best path passes through possible knot {passed[0]} before its target"
         return TraceOutput(status, finals, 0, end_box, target=best.target, reason=reason, steps=steps, mask=mask)
 
     @staticmethod
