@@ -134,7 +134,7 @@ def snap_radius_px(frame: m.CameraFrame) -> float:
 class Policy:
     def __init__(self, cell: Cell, config: PolicyConfig, seed: int):
         self.cell, self.cfg, self.seed = cell, config, seed
-        self.doubt = False  # the last verification saw a knot below the operating threshold
+        self.doubt = False  # the last verification saw a knot below the operating threshold, or proved nothing
         self.traced_boxes: list = []  # knots the last verification's traced topology found
         self.unproven = 0  # verifications in a row whose traced topology did not prove the cable unknotted
         self.edge_pulls = 0  # exposures in a row, before verifying, of cable over the table's edge
@@ -150,7 +150,7 @@ class Policy:
         possible = det.possible_knots  # not acted on, but a knot trace through one is uncertain
         seen = f"{len(ends)} endpoint(s), {len(knots)} knot(s)"
         if not knots and self.doubt and len(ends) == 2 and self.cfg.view_floor is not None:
-            # the last verification doubted: act on the knots seen at a lower score
+            # the last verification doubted or proved nothing: act on the knots seen at a lower score
             low = self.cell.detect(frame, self.cfg.doubt_floor)
             knots, possible = [b for b in low.boxes if b.cls == "knot"], low.possible_knots
             seen += f", {len(knots)} at score {self.cfg.doubt_floor} after a doubtful verification"
@@ -326,7 +326,9 @@ class Policy:
                 out.decision = self._decide("no-knot:incremental-reidemeister:knot-traced", "", obs, observation=obs)
                 return out
             if not (topo and topo.proves_unknotted) and self.unproven < self.cfg.unproven_reverifications:
-                self.unproven += 1
+                # unproven: act first on any knot the views saw below the threshold (a loose knot
+                # the views alone score under `done_below` on every verification), then verify again
+                self.unproven, self.doubt = self.unproven + 1, True
                 obs += f"; verifying again ({self.unproven} of {self.cfg.unproven_reverifications})"
                 out.decision = self._decide("no-knot:incremental-reidemeister:unproven", "", obs, observation=obs)
                 return out

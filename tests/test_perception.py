@@ -101,15 +101,15 @@ def test_default_knot_boxes_are_one_per_knot_and_scored_by_the_calibration(heldo
 
 def test_possible_knots_are_the_kept_knot_boxes_below_the_threshold(heldout_scenes):
     """The reply's possible knots are the knot boxes kept at the possible-knot floor that score
-    below the threshold; listing them leaves the boxes at the threshold as they were. None by
-    default. (The initial states' knots score 0.99 or more, so a stricter threshold makes some
-    possible.)"""
+    below the threshold; listing them leaves the boxes at the threshold as they were. None with
+    the floor at 1. (The initial states' knots score 0.99 or more, so a stricter threshold makes
+    some possible.)"""
     from services.detection.__main__ import Detector
 
     floor, n_possible = 0.3, 0
-    assert Detector().possible_floor == 1.0
+    assert Detector().possible_floor == floor  # the service's default
     for thr in (0.99, 0.9999):
-        with_possible, without = Detector(threshold=thr, possible_floor=floor), Detector(threshold=thr)
+        with_possible, without = Detector(threshold=thr, possible_floor=floor), Detector(threshold=thr, possible_floor=1.0)
         for frame, _, _ in heldout_scenes:
             rgb, depth = frame.rgb.numpy(), frame.depth.numpy()
             boxes, possible = with_possible.detect_with_possible(rgb, depth)
@@ -229,7 +229,8 @@ def test_height_channel_reads_the_cable_above_the_table(heldout_scenes):
 
 
 def test_weights_say_what_their_height_channel_is_measured_from():
-    assert D.load()[0].cfg.height_ref == "median" and C.load().height_ref == "median"  # as the shipped ones were trained
+    # as the shipped ones were trained: the detector (and its verifier) on "table", the cage-pinch ensemble on "median"
+    assert D.load()[0].cfg.height_ref == "table" and C.load().height_ref == "median"
     assert D.CenterNetLite().cfg.height_ref == "table"
 
 

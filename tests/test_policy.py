@@ -237,6 +237,24 @@ def test_views_combine_into_the_probability_of_a_knot():
     assert cell.detect_thresholds[-2:] == [None, 0.1]
 
 
+def test_after_an_unproven_verification_a_knot_below_the_threshold_is_acted_on():
+    # every view holds a loose knot at 0.14: P(knot) 0.45 < 0.5, and the last view shows one
+    # endpoint, so no whole-cable trace proves the cable unknotted
+    loose = box_at(0.0, 0.05, "knot", 20, score=0.14)
+    views = [[LEFT_END, RIGHT_END, loose]] * 3 + [[LEFT_END, loose]]
+    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END], *views])
+    pol = Policy(cell, POLICIES["sgtm2"], seed=1_000_000)
+    out = pol.step(0)
+    assert not out.done and out.decision.branch == "no-knot:incremental-reidemeister:unproven"
+    # next step: no knot at the operating threshold; the loose one is looked for lower and acted on
+    cell.detections = [[LEFT_END, RIGHT_END], [loose]]
+    cell.traces = [trace(), trace()]
+    cell.cp = cp_result()
+    out = pol.step(1)
+    assert out.decision.branch == "certain:cage-pinch" and "after a doubtful verification" in out.decision.detail
+    assert cell.detect_thresholds[-2:] == [None, 0.1]
+
+
 def test_ablation_looks_only_after_the_move():
     cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END]])
     out = step(cell, "sgtm2-u")

@@ -7,10 +7,10 @@ that a simple loop of cable fills and the weaker of two boxes on one knot
 knot box's score is the knot verifier's (services/detection/verifier.py), a second network
 that looks at the box alone; off by default (see the README).
 
-With `--possible-floor F` the reply also lists the possible knots: knot boxes scored below
-the threshold down to F, kept as the others are (one per knot, no simple loop). The policy does
-not act on them, but a knot trace that passes through one is uncertain
-(services/tracing/tracer.py). Off by default (see the README).
+The reply also lists the possible knots: knot boxes scored below the threshold down to
+`--possible-floor` (0.3; 1 turns them off), kept as the others are (one per knot, no simple
+loop). The policy does not act on them, but a knot trace that passes through one is uncertain
+(services/tracing/tracer.py).
 """
 
 from __future__ import annotations
@@ -32,9 +32,9 @@ from services.nets import channels_last, for_inference, set_threads
 
 OPERATING_THRESHOLD = 0.99
 PROPOSAL_RAW = 0.1  # the verifier sees knot boxes of this raw score or more (each costs time)
-# knot boxes from this score up to the threshold are possible knots: none by default; 0.3 was
-# chosen on frames held out from the detector's training (see the README)
-POSSIBLE_KNOT_FLOOR = 1.0
+# knot boxes from this score up to the threshold are possible knots; 0.3 was chosen on frames
+# held out from the detector's training (see the README)
+POSSIBLE_KNOT_FLOOR = 0.3
 
 
 class Detector:
@@ -119,7 +119,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-loop-filter", action="store_true", help="keep knot boxes that a simple loop fills")
     p.add_argument("--possible-floor", type=float, default=POSSIBLE_KNOT_FLOOR, metavar="SCORE",
                    help="knot boxes from this score up to the threshold are replied as possible knots, "
-                        "and a knot trace through one is uncertain (default 1: none; 0.3 was chosen on held-out frames)")
+                        "and a knot trace through one is uncertain (default 0.3, chosen on held-out frames; 1: none)")
     p.add_argument("--verifier", nargs="?", const=str(V.WEIGHTS), default=None, metavar="WEIGHTS",
                    help="score knot boxes by the knot verifier (`sgtm train verifier`; without WEIGHTS the shipped "
                         "ones); by default the detector's calibration scores them")
