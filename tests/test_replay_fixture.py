@@ -13,7 +13,7 @@ import msgspec
 from replay.regress import cases, diff
 from tests.conftest import PY, REPO
 
-FIXTURE = REPO / "tests" / "fixtures" / "rollout_tier1_seed1000001.mcap"
+FIXTURE = REPO / "tests" / "fixtures" / "rollout_tier1_seed1000000.mcap"
 RERUN = Path(PY).parent / "rerun"
 
 
