@@ -1,6 +1,6 @@
 """How sure is DONE? The verification views of recorded rollouts against the world's truth.
 
-    python bench/verify_views.py DIR/recordings/*.mcap [--json] [--traced-topology]
+    python bench/verify_views.py DIR/recordings/*.mcap [--json] [--traced-topology [--shallow-crossing-deg DEG]]
 
 For every incremental Reidemeister move in the recordings (the policy's verification), the
 highest calibrated knot score of each view, their combination P(knot) = 1 - prod(1 - p_i),
@@ -12,7 +12,9 @@ never on evaluation seeds.
 --traced-topology also runs the policy's second check on the last view of each verification
 (orchestrator/traced_topology.py, with the tracing service's code in process) and counts,
 at the policy's `done_below`, the false DONEs it withholds and the untangled cables it calls
-knotted.
+knotted, and over all verifications how often it reads, finds knotted and proves unknotted a
+knotted or an untangled cable. `--shallow-crossing-deg` reads crossings whose passes meet at
+less than that as ambiguous (the policy's `shallow_crossing_deg`).
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ from schemas import messages as m  # noqa: E402
 from schemas.messages import AnyMessage  # noqa: E402
 
 
-def verifications(path: str, topology_check: bool = False) -> list[dict]:
+def verifications(path: str, topology_check: bool = False, shallow_deg: float = 0.0) -> list[dict]:
     out, views, truth, active, frames, last = [], [], None, False, {}, None
     for r in Recording(path):
         p = keys.parse(r.key)
@@ -48,7 +50,9 @@ def verifications(path: str, topology_check: bool = False) -> list[dict]:
             elif active and x.branch.startswith("no-knot:"):
                 v = {"views": views, "knots": truth.knots if truth else None, "branch": x.branch}
                 if topology_check and last is not None and last.id in frames:
-                    v["traced_knots"] = traced_knots(frames[last.id], last)
+                    t = traced(frames[last.id], last, shallow_deg)
+                    v["traced_knots"] = None if t is None else t.knots
+                    v["traced_proof"] = t is not None and t.proves_unknotted
                 out.append(v)
                 active = False
         elif active and isinstance(x, m.DetectResult):
@@ -57,8 +61,8 @@ def verifications(path: str, topology_check: bool = False) -> list[dict]:
     return out
 
 
-def traced_knots(frame: m.CameraFrame, det: m.DetectResult) -> int | None:
-    """The policy's traced-topology check on one view, the tracer in process: knots counted,
+def traced(frame: m.CameraFrame, det: m.DetectResult, shallow_deg: float = 0.0):
+    """The policy's traced-topology check on one view, the tracer in process: its reading,
     None when no whole-cable trace was read."""
     from orchestrator import traced_topology
     from orchestrator.policy import POLICIES
@@ -72,8 +76,8 @@ def traced_knots(frame: m.CameraFrame, det: m.DetectResult) -> int | None:
     def trace(start, target_box):
         return [p.points for p in Tracer().trace(rgb, start, "cable", [tuple(target_box)], mpp).paths]
 
-    t = traced_topology.between_endpoints(frame, [e.box for e in ends], trace, POLICIES["sgtm2"].cable_length_m)
-    return None if t is None else t.knots
+    return traced_topology.between_endpoints(frame, [e.box for e in ends], trace, POLICIES["sgtm2"].cable_length_m,
+                                             shallow_deg)
 
 
 def main() -> int:
@@ -81,8 +85,10 @@ def main() -> int:
     ap.add_argument("files", nargs="+")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--traced-topology", action="store_true", help="also run the traced-topology check (slower)")
+    ap.add_argument("--shallow-crossing-deg", type=float, default=0.0, metavar="DEG",
+                    help="with --traced-topology: passes meeting at less than DEG make an ambiguous crossing")
     a = ap.parse_args()
-    vs = [v for f in a.files for v in verifications(f, a.traced_topology) if len(v["views"]) > 1]
+    vs = [v for f in a.files for v in verifications(f, a.traced_topology, a.shallow_crossing_deg) if len(v["views"]) > 1]
     for v in vs:
         v["p_knot"] = 1.0 - float(np.prod([1.0 - s for s in v["views"]]))
     knotted = [v for v in vs if v["knots"]]
@@ -105,7 +111,10 @@ def main() -> int:
                 "read_knotted": sum(1 for v in knotted if v.get("traced_knots") is not None),
                 "found_knotted": sum(1 for v in knotted if v.get("traced_knots")),
                 "read_untangled": sum(1 for v in clean if v.get("traced_knots") is not None),
-                "found_untangled": sum(1 for v in clean if v.get("traced_knots"))}
+                "found_untangled": sum(1 for v in clean if v.get("traced_knots")),
+                "proved_knotted": sum(1 for v in knotted if v.get("traced_proof")),
+                "proved_untangled": sum(1 for v in clean if v.get("traced_proof")),
+                "shallow_crossing_deg": a.shallow_crossing_deg}
     if a.json:
         print(json.dumps({"verifications": vs, "table": rows, "traced_topology": topo}))
         return 0
@@ -115,12 +124,14 @@ def main() -> int:
         print(f"| {r['done_below']} | {r['false_done']}/{r['knotted']} | {r['withheld']}/{r['untangled']} |")
     if topo:
         t = topo
-        print(f"\ntraced topology on the last view of each verification (done_below {t['done_below']}):")
+        print(f"\ntraced topology on the last view of each verification (done_below {t['done_below']}; "
+              f"crossings under {t['shallow_crossing_deg']} degrees ambiguous):")
         print("| | knotted cable | untangled cable |\n|---|---|---|")
         print(f"| DONE by the views, withheld by the check | {t['false_done_withheld']}/{t['false_done']} | "
               f"{t['untangled_called_knotted']}/{t['untangled_done']} |")
         print(f"| whole-cable trace read, all verifications | {t['read_knotted']}/{len(knotted)} | {t['read_untangled']}/{len(clean)} |")
         print(f"| read as knotted | {t['found_knotted']}/{len(knotted)} | {t['found_untangled']}/{len(clean)} |")
+        print(f"| proven unknotted | {t['proved_knotted']}/{len(knotted)} (false proofs) | {t['proved_untangled']}/{len(clean)} |")
     return 0
 
 

@@ -60,6 +60,9 @@ class PolicyConfig:
     # diagram (orchestrator/traced_topology.py): loosened knots the detector misses
     traced_topology: bool = True
     cable_length_m: float = 2.7  # the cable's datasheet length: a whole-cable trace is this long
+    # crossings whose passes meet at less than this many degrees are read as ambiguous (see
+    # orchestrator/traced_topology.read); 0: off, as Table I was run (30 was measured, README)
+    shallow_crossing_deg: float = 0.0
     # a verification whose traced topology does not prove the cable unknotted (no path of the
     # cable's length, or a knot if its ambiguous crossings went the other way) is done again,
     # up to this many times in a row, before the views alone may say DONE: the views alone
@@ -347,7 +350,8 @@ class Policy:
         def trace(start, target_box):
             return self.cell.trace(frame, start, "cable", [m.Box(cls="endpoint", box=target_box, score=1.0)]).paths
 
-        return traced_topology.between_endpoints(frame, [e.box for e in ends], trace, self.cfg.cable_length_m)
+        return traced_topology.between_endpoints(frame, [e.box for e in ends], trace, self.cfg.cable_length_m,
+                                                 self.cfg.shallow_crossing_deg)
 
     # --- exposure -----------------------------------------------------------------------------
 

@@ -22,9 +22,15 @@ detector's views alone.
 
 Measured on the last verification views of 22 calibration rollouts (`sgtm bench
 --calibration`, training seeds 900000-900004 and 900010-900013; `python bench/verify_views.py
-DIR/recordings/*.mcap --traced-topology`, which runs this check on them): of 5 false
-DONEs it withheld 4, of 15 right DONEs none; a whole-cable trace was read in 42 of 80 views
-of a knotted cable (37 read as knotted) and 12 of 18 of an untangled one (none knotted).
+DIR/recordings/*.mcap --traced-topology`, which runs this check on them): with the first
+detector, of 5 false DONEs it withheld 4, of 15 right DONEs none; a whole-cable trace was read
+in 42 of 80 views of a knotted cable (37 read as knotted) and 12 of 18 of an untangled one
+(none knotted). With the shipped detector, see the README.
+
+Where two strands cross at a shallow angle, the upper one hides the lower one along both
+passes for a while, both passes read its height, and the crossing can be read the wrong way
+round with a clear difference in height: a false proof of an unknotted cable. `min_angle_deg`
+(the policy's `shallow_crossing_deg`, off by default) reads such crossings as ambiguous.
 """
 
 from __future__ import annotations
@@ -43,6 +49,7 @@ from services.tracing.tracer import cable_mask, metres_per_pixel
 STEP_PX = 1.5  # the traced path is resampled this finely (px at 640 px width)
 SIDE_PX = (2.5, 6.0)  # heights are sampled this far along a pass, either side of a crossing
 MIN_DZ_M = 0.001  # passes closer in height than this: the crossing is ambiguous
+TANGENT_PX = 7.5  # a pass's direction at a crossing: its chord over this much either side (at 640 px)
 MAX_AMBIGUOUS_TRIED = 6  # a diagram is read every way round only up to this many ambiguous crossings
 BOX_PAD_PX = 6.0  # a knot's box: its arc's traced pixels padded by this (at 640 px width)
 # A path from one endpoint's box centre into the other's is the cable's length less a
@@ -130,8 +137,22 @@ def whole_cable_path(frame, paths, target_box, cable_length_m: float) -> list | 
     return best
 
 
-def read(frame, path_px) -> TracedTopology:
-    """The knot count of the traced path `path_px` (pixels, start to end) in `frame`."""
+def crossing_angle_deg(q: np.ndarray, si: float, sj: float, half: int) -> float:
+    """The angle (0-90 degrees) at which the passes of path `q` at indices si and sj meet,
+    each pass's direction its chord over `half` points either side."""
+    def direction(s):
+        k = int(round(s))
+        t = q[min(len(q) - 1, k + half)] - q[max(0, k - half)]
+        return t / (np.linalg.norm(t) + 1e-12)
+
+    return float(np.degrees(np.arccos(min(1.0, abs(float(direction(si) @ direction(sj)))))))
+
+
+def read(frame, path_px, min_angle_deg: float = 0.0) -> TracedTopology:
+    """The knot count of the traced path `path_px` (pixels, start to end) in `frame`. Passes
+    that meet at less than `min_angle_deg` make an ambiguous crossing whatever the depth says:
+    where two strands run nearly side by side, the upper one hides the lower one along both
+    passes, and both read its height."""
     scale = frame.intrinsics.width / 640
     q = resample(path_px, STEP_PX * scale)
     L = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
@@ -143,7 +164,8 @@ def read(frame, path_px) -> TracedTopology:
     for si, sj in zip(cr.s_i, cr.s_j):
         hi, hj = (_pass_height(frame, q, L, float(np.interp(s, np.arange(len(L)), L)), mask, side) for s in (si, sj))
         passes.append((int(si), int(sj)) if hi > hj else (int(sj), int(si)))
-        if not (abs(hi - hj) >= MIN_DZ_M):  # NaN too
+        shallow = min_angle_deg > 0 and crossing_angle_deg(q, si, sj, round(TANGENT_PX / STEP_PX)) < min_angle_deg
+        if not (abs(hi - hj) >= MIN_DZ_M) or shallow:  # NaN too
             unsure.append(len(passes) - 1)
 
     def diagram(flipped=()) -> np.ndarray:
@@ -173,19 +195,21 @@ def read(frame, path_px) -> TracedTopology:
     return TracedTopology(kc.count, kc.agreed, len(cr), len(unsure), boxes, every_way)
 
 
-def between_endpoints(frame, ends, trace: Callable, cable_length_m: float) -> TracedTopology | None:
+def between_endpoints(frame, ends, trace: Callable, cable_length_m: float,
+                      min_angle_deg: float = 0.0) -> TracedTopology | None:
     """The knots of the cable traced between endpoint boxes `ends[0]` and `ends[1]`, both
     ways round: each way's path of the cable's whole length is read, and the cable counts as
     knotted only if every reading says so (a path that jumped between strands is another
     curve's diagram, and reads an untangled cable as knotted more easily than the reverse),
     and proven unknotted only if every reading proves it. None without any such path.
-    `trace(start_uv, target_box)` returns the tracer's final paths (cable mode)."""
+    `trace(start_uv, target_box)` returns the tracer's final paths (cable mode); `min_angle_deg`
+    as for `read`."""
     reads = []
     for a, b in ((ends[0], ends[1]), (ends[1], ends[0])):
         start = ((a[0] + a[2]) / 2, (a[1] + a[3]) / 2)
         path = whole_cable_path(frame, trace(start, b), b, cable_length_m)
         if path is not None:
-            reads.append(read(frame, path))
+            reads.append(read(frame, path, min_angle_deg))
     if not reads:
         return None
     best = min(reads, key=lambda t: (t.knots, not t.proves_unknotted))

@@ -158,3 +158,34 @@ def test_a_reading_with_ambiguous_crossings_proves_no_knot_only_if_every_way_is_
     # and the untangled picture read from the depth proves it
     Q = same_picture_no_knot(P)
     assert traced_topology.read(drawn_frame(Q), to_px(Q)).proves_unknotted
+
+
+def crossing_strands(deg: float) -> np.ndarray:
+    """Two straight strands crossing at `deg` degrees, the second 7 mm above the first, joined
+    by a turn: out along one, back along the other."""
+    s = np.linspace(-0.2, 0.2, 80)
+    a = np.radians(deg)
+    low = np.column_stack([s, np.zeros_like(s), np.full_like(s, 0.0035)])
+    high = np.column_stack([s * np.cos(a), s * np.sin(a), np.full_like(s, 0.0105)])
+    turn = np.column_stack([np.full(20, 0.2), np.linspace(0.0, 0.2 * np.sin(a), 20), np.full(20, 0.007)])
+    return np.vstack([low, turn[1:-1], high[::-1]])
+
+
+def test_passes_that_meet_at_a_shallow_angle_make_an_ambiguous_crossing():
+    half = round(traced_topology.TANGENT_PX / traced_topology.STEP_PX)
+    for deg in (20, 60):
+        P = crossing_strands(deg)
+        q = traced_topology.resample(to_px(P), traced_topology.STEP_PX)
+        cr = topology.crossings(np.column_stack([q, np.zeros(len(q))]))
+        assert len(cr) == 1
+        assert abs(traced_topology.crossing_angle_deg(q, cr.s_i[0], cr.s_j[0], half) - deg) < 2
+    # at 60 degrees the depth tells the passes apart; a minimum angle above it makes the crossing ambiguous
+    frame, uv = drawn_frame(crossing_strands(60)), to_px(crossing_strands(60))
+    assert [traced_topology.read(frame, uv, min_angle_deg=a).ambiguous for a in (0, 50, 70)] == [0, 0, 1]
+    # at 20 degrees the upper strand covers the lower one along both passes: the depth alone cannot tell
+    assert traced_topology.read(drawn_frame(crossing_strands(20)), to_px(crossing_strands(20))).ambiguous == 1
+    # every crossing of the overhand's picture ambiguous: it no longer proves the cable unknotted
+    Q = same_picture_no_knot(loose_overhand())
+    assert traced_topology.read(drawn_frame(Q), to_px(Q)).proves_unknotted
+    t = traced_topology.read(drawn_frame(Q), to_px(Q), min_angle_deg=90)
+    assert t.ambiguous == t.crossings >= 3 and not t.proves_unknotted
