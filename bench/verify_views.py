@@ -68,16 +68,12 @@ def traced(frame: m.CameraFrame, det: m.DetectResult, shallow_deg: float = 0.0):
     from orchestrator.policy import POLICIES
     from services.tracing.tracer import Tracer, metres_per_pixel
 
-    ends = sorted((b for b in det.boxes if b.cls == "endpoint"), key=lambda b: -b.score)[:2]
-    if len(ends) < 2:
-        return None
     rgb, mpp = frame.rgb.numpy(), metres_per_pixel(frame.depth.numpy(), frame.intrinsics.fx)
 
     def trace(start, target_box):
         return [p.points for p in Tracer().trace(rgb, start, "cable", [tuple(target_box)], mpp).paths]
 
-    return traced_topology.between_endpoints(frame, [e.box for e in ends], trace, POLICIES["sgtm2"].cable_length_m,
-                                             shallow_deg)
+    return traced_topology.of_detection(frame, det, trace, POLICIES["sgtm2"].cable_length_m, shallow_deg)
 
 
 def main() -> int:

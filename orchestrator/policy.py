@@ -343,15 +343,10 @@ class Policy:
     def _traced_topology(self, frame, det) -> traced_topology.TracedTopology | None:
         """The knots of the cable traced between the two most likely endpoints; None without
         two, or without a trace of the cable's whole length between them."""
-        ends = sorted((b for b in det.boxes if b.cls == "endpoint"), key=lambda b: -b.score)[:2]
-        if len(ends) < 2:
-            return None
-
         def trace(start, target_box):
             return self.cell.trace(frame, start, "cable", [m.Box(cls="endpoint", box=target_box, score=1.0)]).paths
 
-        return traced_topology.between_endpoints(frame, [e.box for e in ends], trace, self.cfg.cable_length_m,
-                                                 self.cfg.shallow_crossing_deg)
+        return traced_topology.of_detection(frame, det, trace, self.cfg.cable_length_m, self.cfg.shallow_crossing_deg)
 
     # --- exposure -----------------------------------------------------------------------------
 

@@ -215,3 +215,14 @@ def between_endpoints(frame, ends, trace: Callable, cable_length_m: float,
     best = min(reads, key=lambda t: (t.knots, not t.proves_unknotted))
     # unknotted is proven only if every reading proves it: two that disagree prove nothing
     return replace(best, readings_disagree=best.knots == 0 and not all(t.proves_unknotted for t in reads))
+
+
+def of_detection(frame, det, trace: Callable, cable_length_m: float,
+                 min_angle_deg: float = 0.0) -> TracedTopology | None:
+    """`between_endpoints` of the two most likely endpoint boxes of the detection result
+    `det` (what the policy checks before DONE); None without two, or without a path of the
+    cable's whole length between them."""
+    ends = sorted((b for b in det.boxes if b.cls == "endpoint"), key=lambda b: -b.score)[:2]
+    if len(ends) < 2:
+        return None
+    return between_endpoints(frame, [e.box for e in ends], trace, cable_length_m, min_angle_deg)

@@ -103,6 +103,30 @@ def test_both_ways_round_must_read_a_knot():
     assert traced_topology.between_endpoints(frame, ends, trace([through, through[::-1]]), 1.5 * length) is None
 
 
+def test_the_check_of_a_detection_traces_between_its_two_best_endpoints():
+    P = loose_overhand()
+    frame, uv = drawn_frame(P), to_px(P)
+    length = traced_topology.path_length_m(uv, metres_per_pixel(frame.depth.numpy(), F))
+    a, b = uv[0], uv[-1]
+    box = lambda p: (float(p[0] - 8), float(p[1] - 8), float(p[0] + 8), float(p[1] + 8))  # noqa: E731
+    centre = lambda bx: ((bx[0] + bx[2]) / 2, (bx[1] + bx[3]) / 2)  # noqa: E731
+    decoy = (300.0, 20.0, 316.0, 36.0)  # a third, weaker endpoint box: never a start
+    det = m.DetectResult(id="d", frame_seq=0, threshold=0.99, boxes=[
+        m.Box(cls="endpoint", box=box(a), score=0.999), m.Box(cls="knot", box=decoy, score=0.999),
+        m.Box(cls="endpoint", box=decoy, score=0.991), m.Box(cls="endpoint", box=box(b), score=0.995)])
+    starts = []
+
+    def trace(start, target_box):
+        starts.append(start)
+        return [[tuple(p) for p in (uv if start == centre(box(a)) else uv[::-1])]]
+
+    t = traced_topology.of_detection(frame, det, trace, length)
+    assert t is not None and t.knots == 1
+    assert sorted(starts) == sorted([centre(box(a)), centre(box(b))])
+    one = m.DetectResult(id="d", frame_seq=0, threshold=0.99, boxes=det.boxes[:2])
+    assert traced_topology.of_detection(frame, one, trace, length) is None
+
+
 def test_the_tracer_in_cable_mode_runs_the_whole_loose_knot():
     from services.tracing.tracer import Tracer
 
