@@ -14,7 +14,7 @@ never on evaluation seeds.
 at the policy's `done_below`, the false DONEs it withholds and the untangled cables it calls
 knotted, and over all verifications how often it reads, finds knotted and proves unknotted a
 knotted or an untangled cable. `--shallow-crossing-deg` reads crossings whose passes meet at
-less than that as ambiguous (the policy's `shallow_crossing_deg`).
+less than that as ambiguous (default: the policy's `shallow_crossing_deg`, 30).
 """
 from __future__ import annotations
 
@@ -81,8 +81,11 @@ def main() -> int:
     ap.add_argument("files", nargs="+")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--traced-topology", action="store_true", help="also run the traced-topology check (slower)")
-    ap.add_argument("--shallow-crossing-deg", type=float, default=0.0, metavar="DEG",
-                    help="with --traced-topology: passes meeting at less than DEG make an ambiguous crossing")
+    from orchestrator.policy import POLICIES
+
+    ap.add_argument("--shallow-crossing-deg", type=float, default=POLICIES["sgtm2"].shallow_crossing_deg, metavar="DEG",
+                    help="with --traced-topology: passes meeting at less than DEG make an ambiguous crossing "
+                         f"(default: the policy's, {POLICIES['sgtm2'].shallow_crossing_deg:g}; 0: off)")
     a = ap.parse_args()
     vs = [v for f in a.files for v in verifications(f, a.traced_topology, a.shallow_crossing_deg) if len(v["views"]) > 1]
     for v in vs:

@@ -61,8 +61,9 @@ class PolicyConfig:
     traced_topology: bool = True
     cable_length_m: float = 2.7  # the cable's datasheet length: a whole-cable trace is this long
     # crossings whose passes meet at less than this many degrees are read as ambiguous (see
-    # orchestrator/traced_topology.read); 0: off, as Table I was run (30 was measured, README)
-    shallow_crossing_deg: float = 0.0
+    # orchestrator/traced_topology.read): at 30, 2 false proofs of 101 knotted cables against 6
+    # on calibration rollouts, and Table I the same rollout for rollout (README); 0: off
+    shallow_crossing_deg: float = 30.0
     # a verification whose traced topology does not prove the cable unknotted (no path of the
     # cable's length, or a knot if its ambiguous crossings went the other way) is done again,
     # up to this many times in a row, before the views alone may say DONE: the views alone
