@@ -84,7 +84,7 @@ def combined(raws: dict[str, float], views: str) -> float:
 
 
 def scored(frames, views: str) -> list[list]:
-    return [[("knot", box, combined(raws, views)) for box, raws in rows] for rows, _ in frames]
+    return [[("knot", box, combined(raws, views)) for box, raws in rows] for rows, _, _ in frames]
 
 
 def main() -> int:
@@ -103,26 +103,27 @@ def main() -> int:
     cal = []
     for s in tqdm(load_split(args.val), desc="calibration frames", unit="frame"):
         rgb, depth = read_frame(s)
-        cal.append((view_scores(det, rgb, depth), [(KNOT, tuple(k["box"])) for k in s["knots"]]))
-    held = [(view_scores(det, sc.frame.rgb.numpy(), sc.frame.depth.numpy()), [(KNOT, k.box_px) for k in sc.truth.knot_list])
-            for sc in tqdm(scenes, desc="held-out states", unit="state")]
-    width = scenes[0].frame.rgb.numpy().shape[1]
-    n_cal, n_held = sum(len(t) for _, t in cal), sum(len(t) for _, t in held)
+        cal.append((view_scores(det, rgb, depth), [(KNOT, tuple(k["box"])) for k in s["knots"]], rgb.shape[1]))
+    held = []
+    for sc in tqdm(scenes, desc="held-out states", unit="state"):
+        rgb = sc.frame.rgb.numpy()
+        held.append((view_scores(det, rgb, sc.frame.depth.numpy()), [(KNOT, k.box_px) for k in sc.truth.knot_list], rgb.shape[1]))
+    n_cal, n_held = sum(len(t) for _, t, _ in cal), sum(len(t) for _, t, _ in held)
     print(f"\n## Knot recall with test-time flips ({args.weights}; calibrated on {len(cal)} frames, "
           f"{n_cal} knots; held out: {len(held)} states, {n_held} knots)\n")
     print("| views | forwards | step (score) | calibration knots kept | held-out recall | held-out precision |")
     print("|---|---|---|---|---|---|")
     for views in VIEW_SETS:
         raw, y = [], []
-        for preds, (_, truth) in zip(scored(cal, views), cal):
+        for preds, (_, truth, width) in zip(scored(cal, views), cal):
             flags, _ = match(preds, truth, "knot", width)
             raw += sorted((p[2] for p in preds), reverse=True)
             y += flags
         at = lowest_raw_at_precision(np.array(raw), np.array(y, bool), 0.99)
         counts = np.zeros(4)  # calibration knots kept, held-out knots kept, boxes, true boxes
-        for preds, (_, truth) in zip(scored(cal, views), cal):
+        for preds, (_, truth, width) in zip(scored(cal, views), cal):
             counts[0] += match([p for p in preds if p[2] >= at], truth, "knot", width)[1]
-        for preds, (_, truth) in zip(scored(held, views), held):
+        for preds, (_, truth, width) in zip(scored(held, views), held):
             flags, found = match([p for p in preds if p[2] >= at], truth, "knot", width)
             counts[1:] += (found, len(flags), sum(flags))
         print(f"| {views} | {len(views.split('+'))} | {at:.4f} | {counts[0] / n_cal:.3f} | {counts[1] / n_held:.3f} | "
