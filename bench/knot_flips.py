@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from services.detection import model as D  # noqa: E402
 from services.detection.__main__ import Detector  # noqa: E402
 from services.detection.knotfilter import kept_knots  # noqa: E402
-from services.detection.train import load_split, lowest_raw_at_precision, match, read_frame  # noqa: E402
+from services.detection.train import load_split, lowest_raw_at_precision, match, read_frame, scored_boxes  # noqa: E402
 from services.nets import channels_last, set_threads  # noqa: E402
 from tqdm import tqdm  # noqa: E402
 
@@ -100,8 +100,8 @@ def main() -> int:
         scenes = pickle.load(f)["scenes"]
     if any(sc.seed < 1_000_000 for sc in scenes):
         raise SystemExit(f"{args.scenes}: held-out states have seeds from 1,000,000 up")
-    cal = []
-    for s in tqdm(load_split(args.val), desc="calibration frames", unit="frame"):
+    cal_frames, cal = load_split(args.val), []
+    for s in tqdm(cal_frames, desc="calibration frames", unit="frame"):
         rgb, depth = read_frame(s)
         cal.append((view_scores(det, rgb, depth), [(KNOT, tuple(k["box"])) for k in s["knots"]], rgb.shape[1]))
     held = []
@@ -114,14 +114,10 @@ def main() -> int:
     print("| views | forwards | step (score) | calibration knots kept | held-out recall | held-out precision |")
     print("|---|---|---|---|---|---|")
     for views in VIEW_SETS:
-        raw, y = [], []
-        for preds, (_, truth, width) in zip(scored(cal, views), cal):
-            flags, _ = match(preds, truth, "knot", width)
-            raw += sorted((p[2] for p in preds), reverse=True)
-            y += flags
-        at = lowest_raw_at_precision(np.array(raw), np.array(y, bool), 0.99)
+        cal_preds = scored(cal, views)
+        at = lowest_raw_at_precision(*scored_boxes(cal_preds, cal_frames, "knot"), 0.99)  # as `--cumulative-at` sets it
         counts = np.zeros(4)  # calibration knots kept, held-out knots kept, boxes, true boxes
-        for preds, (_, truth, width) in zip(scored(cal, views), cal):
+        for preds, (_, truth, width) in zip(cal_preds, cal):
             counts[0] += match([p for p in preds if p[2] >= at], truth, "knot", width)[1]
         for preds, (_, truth, width) in zip(scored(held, views), held):
             flags, found = match([p for p in preds if p[2] >= at], truth, "knot", width)

@@ -30,7 +30,8 @@ in 42 of 80 views of a knotted cable (37 read as knotted) and 12 of 18 of an unt
 Where two strands cross at a shallow angle, the upper one hides the lower one along both
 passes for a while, both passes read its height, and the crossing can be read the wrong way
 round with a clear difference in height: a false proof of an unknotted cable. `min_angle_deg`
-(the policy's `shallow_crossing_deg`, off by default) reads such crossings as ambiguous.
+(the policy's `shallow_crossing_deg`, 30 degrees by default; 0 here) reads such crossings as
+ambiguous.
 """
 
 from __future__ import annotations
