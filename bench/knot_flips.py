@@ -120,9 +120,9 @@ def main() -> int:
         at = lowest_raw_at_precision(*scored_boxes(cal_preds, cal_frames, "knot"), 0.99)  # as `--cumulative-at` sets it
         counts = np.zeros(4)  # calibration knots kept, held-out knots kept, boxes, true boxes
         for preds, (_, truth, width) in zip(cal_preds, cal):
-            counts[0] += match([p for p in preds if p[2] >= at], truth, "knot", width)[1]
+            counts[0] += match([p for p in preds if p[2] >= at], truth, "knot")[1]
         for preds, (_, truth, width) in zip(scored(held, views), held):
-            flags, found = match([p for p in preds if p[2] >= at], truth, "knot", width)
+            flags, found = match([p for p in preds if p[2] >= at], truth, "knot")
             counts[1:] += (found, len(flags), sum(flags))
         print(f"| {views} | {len(views.split('+'))} | {at:.4f} | {counts[0] / n_cal:.3f} | {counts[1] / n_held:.3f} | "
               f"{counts[3] / max(1, counts[2]):.3f} |")

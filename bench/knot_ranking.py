@@ -65,7 +65,7 @@ def ranking(det: Detector, frames) -> dict:
     ranked, kept_at_99, boxes_at_99, true_at_99 = [], 0, 0, 0  # ranked: (frame, raw, IoU with nearest true knot, it)
     for fi, (rgb, depth, truths) in enumerate(frames):
         at_99 = [(b.cls, b.box, b.score) for b in det.detect(rgb, depth)]
-        flags, found = match(at_99, [(KNOT, t) for t in truths], "knot", rgb.shape[1])
+        flags, found = match(at_99, [(KNOT, t) for t in truths], "knot")
         kept_at_99, boxes_at_99, true_at_99 = kept_at_99 + found, boxes_at_99 + len(flags), true_at_99 + sum(flags)
         _, out = det._forward(rgb, depth)
         for box, raw in kept_knots(rgb, [(b, float(r)) for b, r in det._raw_knots(out, RAW_FLOOR)], det.loop_filter):

@@ -16,6 +16,7 @@ import numpy as np
 from schemas import messages as m
 from services.robot import reachable, reachable_any
 from services.vision.cable import cable_mask
+from services.vision.scale import table_mm_per_pixel
 
 
 CABLE_RADIUS_M = 0.0035  # the cable's nominal radius (its datasheet, as the policy would know it)
@@ -36,6 +37,11 @@ def to_pixel(frame: m.CameraFrame, xyz) -> tuple[float, float]:
     c = T[:3, :3] @ np.asarray(xyz, float) + T[:3, 3]
     K = frame.intrinsics
     return float(K.fx * c[0] / c[2] + K.cx), float(K.fy * c[1] / c[2] + K.cy)
+
+
+def px_per_mm(frame: m.CameraFrame) -> float:
+    """The frame's pixels per millimetre at the table (from its own depth and focal length)."""
+    return 1.0 / table_mm_per_pixel(frame.depth.numpy(), frame.intrinsics.fx)
 
 
 def table_depth(frame: m.CameraFrame) -> float:

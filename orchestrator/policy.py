@@ -30,7 +30,7 @@ from services.vision.boxes import iou
 from services.robot import MAX_SEPARATION, MIN_LIFT_Z, WORKSPACE_CENTRE, pairing_reaches, reachable
 
 TAIL_POINTS = 12  # trace points handed to the cage-pinch network (the segment entering the knot)
-SNAP_PX = 6.0  # grasp pixels move onto the nearest cable pixel this close (at 640 px width)
+SNAP_MM = 15.0  # grasp pixels move onto the nearest cable pixel this close (at the table)
 PULL_IN_RADIUS_M = 0.12  # an end no arm can lift is pulled in by the cable this close to it
 EDGE_TOUCH_M = 0.01  # cable this close to the table's edge, in the image, goes over it
 SPREAD_RADIUS_M = 0.40  # a heap is spread outward no farther than this from the workspace centre
@@ -84,8 +84,8 @@ def _exposure(grasp: np.ndarray, plan: tuple[str, np.ndarray]) -> m.Exposure:
 
 
 def snap_radius_px(frame: m.CameraFrame) -> float:
-    """SNAP_PX at the frame's resolution."""
-    return SNAP_PX * frame.intrinsics.width / 640
+    """SNAP_MM in the frame's pixels."""
+    return SNAP_MM * pixels.px_per_mm(frame)
 
 
 class Policy:

@@ -43,12 +43,13 @@ from services import topology
 from services.vision.cable import cable_mask
 from services.vision.scale import metres_per_pixel
 
-STEP_PX = 1.5  # the traced path is resampled this finely (px at 640 px width)
-SIDE_PX = (2.5, 6.0)  # heights are sampled this far along a pass, either side of a crossing
+# sizes in millimetres at the table (the pixels they were tuned in, at 2.55 mm per pixel, kept at their meaning)
+STEP_MM = 3.8  # the traced path is resampled this finely
+SIDE_MM = (6.4, 15.3)  # heights are sampled this far along a pass, either side of a crossing
 MIN_DZ_M = 0.001  # passes closer in height than this: the crossing is ambiguous
-TANGENT_PX = 7.5  # a pass's direction at a crossing: its chord over this much either side (at 640 px)
+TANGENT_MM = 19.0  # a pass's direction at a crossing: its chord over this much either side
 MAX_AMBIGUOUS_TRIED = 6  # a diagram is read every way round only up to this many ambiguous crossings
-BOX_PAD_PX = 6.0  # a knot's box: its arc's traced pixels padded by this (at 640 px width)
+BOX_PAD_MM = 15.3  # a knot's box: its arc's traced pixels padded by this
 # A path from one endpoint's box centre into the other's is the cable's length less a
 # centimetre or two; paths that skipped a loop are much shorter (docs/policy.md).
 LENGTH_TOLERANCE = 0.04
@@ -149,18 +150,18 @@ def read(frame, path_px, min_angle_deg: float = 0.0) -> TracedTopology:
     that meet at less than `min_angle_deg` make an ambiguous crossing whatever the depth says:
     where two strands run nearly side by side, the upper one hides the lower one along both
     passes, and both read its height."""
-    scale = frame.intrinsics.width / 640
-    q = resample(path_px, STEP_PX * scale)
+    scale = pixels.px_per_mm(frame)
+    q = resample(path_px, STEP_MM * scale)
     L = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
     flat = np.column_stack([q, np.zeros(len(q))])
     cr = topology.crossings(flat)
     mask = cable_mask(frame.rgb.numpy())
-    side = (SIDE_PX[0] * scale, SIDE_PX[1] * scale)
+    side = (SIDE_MM[0] * scale, SIDE_MM[1] * scale)
     passes, unsure = [], []  # (upper, lower) segments of each crossing; which are ambiguous
     for si, sj in zip(cr.s_i, cr.s_j):
         hi, hj = (_pass_height(frame, q, L, float(np.interp(s, np.arange(len(L)), L)), mask, side) for s in (si, sj))
         passes.append((int(si), int(sj)) if hi > hj else (int(sj), int(si)))
-        shallow = min_angle_deg > 0 and crossing_angle_deg(q, si, sj, round(TANGENT_PX / STEP_PX)) < min_angle_deg
+        shallow = min_angle_deg > 0 and crossing_angle_deg(q, si, sj, round(TANGENT_MM / STEP_MM)) < min_angle_deg
         if not (abs(hi - hj) >= MIN_DZ_M) or shallow:  # NaN too
             unsure.append(len(passes) - 1)
 
@@ -183,7 +184,7 @@ def read(frame, path_px, min_angle_deg: float = 0.0) -> TracedTopology:
             break
     boxes = []
     if kc.count:
-        pad = BOX_PAD_PX * scale
+        pad = BOX_PAD_MM * scale
         for i0, i1, _ in topology.knot_arcs(P):
             a = q[i0: i1 + 1]
             boxes.append((float(a[:, 0].min() - pad), float(a[:, 1].min() - pad),

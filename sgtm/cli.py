@@ -23,6 +23,7 @@ VERBS = {
     "datagen": "sgtm.datagen",
     "train": "sgtm.train_cli",
     "eval": "sgtm.eval_perception",
+    "perceive": "sgtm.perceive",
 }
 # whole programs of their own, handed their arguments untouched
 PROGRAMS = {

@@ -3,9 +3,11 @@
 Each world seed gives a chain of states: the initial state of its tier, then the states after
 a few random primitives (aimed with the ground truth's oracle points plus noise, so they look
 like the states met during untangling). Each state is rendered with its own lighting and noise
-and labelled from the ground truth:
+by the camera of its world's cell (`--camera`, the PhoXi by default), resampled to the scale the
+perception services work at (services/vision/scale.py: the frames are what the networks see),
+and labelled from the ground truth, projected through the camera's true pose:
 
-    DIR/images/000000.png        RGB
+    DIR/images/000000.png        RGB (at the working scale)
     DIR/depth/000000.png         depth in mm, uint16
     DIR/annotations.json         COCO: endpoint and knot boxes
     DIR/labels.jsonl             per frame: endpoints (pixel, visible), knots (box, kind, cage
@@ -38,7 +40,7 @@ import numpy as np
 
 from sgtm.seeds import EVAL_SEED_START
 
-ENDPOINT_BOX_PX = 20.0  # endpoint boxes at 640 px width (scaled with the frame)
+ENDPOINT_BOX_MM = 51.0  # endpoint boxes' side at the table (20 px of the 2.55 mm frames they were first drawn in)
 STATES_PER_SEED = 3  # the initial state and two after random primitives
 RENDERS_PER_STATE = 4  # frames of each state, under other lighting and noise (rendering is cheap)
 
@@ -86,8 +88,9 @@ def pinhole(intrinsics, world_from_camera):
     return project
 
 
-def label(points: np.ndarray, project, width: int, height: int) -> tuple[dict, object]:
-    """Everything a frame's labels need, from the ground truth of the cable's centre line."""
+def label(points: np.ndarray, project, width: int, height: int, mm_per_px: float) -> tuple[dict, object]:
+    """Everything a frame's labels need, from the ground truth of the cable's centre line
+    (`project`: world points to the frame's pixels, `mm_per_px` its scale at the table)."""
     from services.world import truth as world_truth
 
     P = np.asarray(points, float)
@@ -95,10 +98,9 @@ def label(points: np.ndarray, project, width: int, height: int) -> tuple[dict, o
     size = (width, height)
     gt = world_truth.ground_truth(P, project=project, image_size=size, truth=tr)
     cl = world_truth.centerline_labels(P, project, size)
-    s = width / 640.0
     eps = []
     for px, vis in zip(gt.endpoints_px, gt.endpoints_visible):
-        h = ENDPOINT_BOX_PX * s / 2
+        h = ENDPOINT_BOX_MM / mm_per_px / 2
         eps.append({"px": list(px), "visible": bool(vis), "box": [px[0] - h, px[1] - h, px[0] + h, px[1] + h]})
     knots = []
     for ki, kt in zip(tr.knot_list, gt.knot_list):
@@ -127,7 +129,8 @@ def relabel(folder: str, progress: bool = True) -> int:
         it = tqdm(lines, desc="relabel", unit="frame", file=sys.stderr)
     for line in it:
         s = json.loads(line)
-        lab, _ = label(np.asarray(s["cable"]), pinhole(s["intrinsics"], s["camera_pose"]), s["width"], s["height"])
+        lab, _ = label(np.asarray(s["cable"]), pinhole(s["intrinsics"], s["camera_pose"]), s["width"], s["height"],
+                       s.get("mm_per_px", 2.55))
         s |= lab
         out.append(json.dumps(s, default=_jsonable))
         _add_coco(coco, s)
@@ -170,9 +173,9 @@ def make_chain(args: tuple) -> list[dict]:
     from services.world.camera import Camera
     from services.world.world import World
 
-    tier, seed, states, renders, width, height, decoy_share, during = args
+    tier, seed, states, renders, width, height, decoy_share, during, camera = args
     world = World()
-    cam = Camera(world, width, height)
+    cam = Camera(world, width, height, kind=camera)
     rng = np.random.default_rng([seed, 7])
     decoys = decoys_of(tier, seed, decoy_share)
     world.reset(tier, seed, decoys=decoys)
@@ -218,19 +221,37 @@ def write_samples(root: Path, chains, n: int, coco: dict, bar=None) -> int:
 
 
 def render_samples(world, cam, rng, renders: int, **info) -> tuple[list[dict], object]:
-    """The world's current state, labelled, under `renders` lightings; and its truth."""
+    """The world's current state under `renders` lightings and noises, each frame resampled to
+    the working scale as the perception services see it (every frame of the state at the
+    first one's scale), labelled in its pixels; and the state's truth. The labels project
+    through the camera's true pose (`cam.use_rig` placed it); `camera_pose` records it, and
+    `reported_pose` the calibrated pose the frame carries."""
     import cv2
 
-    lab, tr = label(world.cable_points(), cam.project, cam.width, cam.height)
-    out = []
+    from services.vision.scale import WORKING_MM_PER_PX, table_mm_per_pixel, working
+
+    out, lab, tr, s = [], None, None, None
+    cam.use_rig(info["seed"])
+    true_pose = np.eye(4)
+    true_pose[:3, :3], true_pose[:3, 3] = cam.R, cam.pos
     for _ in range(renders):  # the same state under other lighting, shade and noise
         render_seed = int(rng.integers(1 << 31))
-        f = cam.render(seed=render_seed)
-        _, png = cv2.imencode(".png", cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR))
-        _, dpng = cv2.imencode(".png", np.clip(f.depth * 1000.0, 0, 65535).astype(np.uint16))
+        f = cam.render(seed=render_seed, world_seed=info["seed"])
+        w = working(f.rgb, f.depth, f.intrinsics[0], WORKING_MM_PER_PX, s)
+        fx, fy, cx, cy = f.intrinsics
+        K = (fx * w.s, fy * w.s, (cx + 0.5) * w.s - 0.5, (cy + 0.5) * w.s - 0.5)
+        height_px, width_px = w.depth.shape
+        if lab is None:
+            s = w.s
+            mm = table_mm_per_pixel(w.depth, K[0])
+            lab, tr = label(world.cable_points(), pinhole(K, true_pose), width_px, height_px, mm)
+            lab["mm_per_px"] = round(mm, 4)
+        _, png = cv2.imencode(".png", cv2.cvtColor(w.rgb, cv2.COLOR_RGB2BGR))
+        _, dpng = cv2.imencode(".png", np.clip(w.depth * 1000.0, 0, 65535).astype(np.uint16))
         out.append({**info, "render_seed": render_seed, "rgb_png": png.tobytes(), "depth_png": dpng.tobytes(),
-                    "intrinsics": list(f.intrinsics), "camera_pose": np.asarray(f.world_from_camera).tolist(),
-                    "cable": np.round(world.cable_points(), 6).tolist(), "width_px": cam.width, "height_px": cam.height,
+                    "intrinsics": list(K), "camera_pose": true_pose.tolist(),
+                    "reported_pose": np.asarray(f.world_from_camera).tolist(),
+                    "cable": np.round(world.cable_points(), 6).tolist(), "width_px": width_px, "height_px": height_px,
                     **lab})
     return out, tr
 
@@ -256,8 +277,9 @@ def recorded_states(paths: list[str]):
         print(f"datagen: skipped {skipped} states of evaluation seeds (>= {EVAL_SEED_START:,})", file=sys.stderr)
 
 
-def generate_from_recordings(paths: list[str], out: str, renders_per_state: int = 2, width: int = 640,
-                             height: int = 480, n: int | None = None, progress: bool = True) -> dict:
+def generate_from_recordings(paths: list[str], out: str, renders_per_state: int = 2, width: int | None = None,
+                             height: int | None = None, n: int | None = None, progress: bool = True,
+                             camera: str = "phoxi") -> dict:
     """Frames of the states met in recorded rollouts (the paper's data gathered during
     rollouts, as in DAgger): each state restored exactly, labelled from its truth, rendered."""
     from services.world.camera import Camera
@@ -266,7 +288,7 @@ def generate_from_recordings(paths: list[str], out: str, renders_per_state: int 
     root = Path(out)
     make_folders(root)
     world = World()
-    cam = Camera(world, width, height)
+    cam = Camera(world, width, height, kind=camera)
     coco = empty_coco()
     t0 = time.time()
     bar = None
@@ -289,15 +311,15 @@ def generate_from_recordings(paths: list[str], out: str, renders_per_state: int 
             bar.close()
     (root / "annotations.json").write_text(json.dumps(coco))
     meta = {"n": written, "from_recordings": [str(p) for p in paths], "renders_per_state": renders_per_state,
-            "width": width, "height": height, "seconds": round(time.time() - t0, 1)}
+            "camera": camera, "width": width, "height": height, "seconds": round(time.time() - t0, 1)}
     (root / "meta.json").write_text(json.dumps(meta, indent=2))
     return meta
 
 
-def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, height: int = 480,
+def generate(n: int, seed: int, out: str, jobs: int = 1, width: int | None = None, height: int | None = None,
              states_per_seed: int = STATES_PER_SEED, renders_per_state: int = RENDERS_PER_STATE,
              allow_eval_seeds: bool = False, progress: bool = True, decoys: float = 0.0,
-             during: float | None = None) -> dict:
+             during: float | None = None, camera: str = "phoxi") -> dict:
     if during is not None:
         if not 0.0 <= during <= 1.0:
             raise ValueError(f"--during is a share of the seeds, from 0 to 1 (got {during})")
@@ -312,7 +334,7 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, heigh
     make_folders(root)
     if not 0.0 <= decoys <= 1.0:
         raise ValueError(f"--decoys is a share of the knots, from 0 to 1 (got {decoys})")
-    tasks = [((i % 3) + 1, seed + i, states_per_seed, renders_per_state, width, height, decoys, during)
+    tasks = [((i % 3) + 1, seed + i, states_per_seed, renders_per_state, width, height, decoys, during, camera)
              for i in range(n_chains)]
     coco = empty_coco()
     t0 = time.time()
@@ -332,8 +354,8 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int = 640, heigh
             bar.close()
     (root / "annotations.json").write_text(json.dumps(coco))
     meta = {"n": written, "seed": seed, "seeds": [seed, seed + n_chains - 1], "states_per_seed": states_per_seed,
-            "renders_per_state": renders_per_state, "width": width, "height": height, "decoys": decoys,
-            "during": during, "seconds": round(time.time() - t0, 1)}
+            "renders_per_state": renders_per_state, "camera": camera, "width": width, "height": height,
+            "decoys": decoys, "during": during, "seconds": round(time.time() - t0, 1)}
     (root / "meta.json").write_text(json.dumps(meta, indent=2))
     return meta
 
@@ -348,8 +370,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--from-recordings", nargs="+", metavar="MCAP", default=None,
                    help="instead: frames of the world states in these rollout recordings (training seeds only)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (spawned)")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--camera", choices=("phoxi", "legacy"), default="phoxi", help="the simulated camera (default phoxi)")
+    p.add_argument("--width", type=int, default=None, help="rendered frame width (default: the camera's own)")
+    p.add_argument("--height", type=int, default=None, help="rendered frame height (default: the camera's own)")
     p.add_argument("--states-per-seed", type=int, default=STATES_PER_SEED)
     p.add_argument("--renders-per-state", type=int, default=RENDERS_PER_STATE)
     p.add_argument("--decoys", type=float, default=0.0, metavar="SHARE",
@@ -369,14 +392,14 @@ def run(args: argparse.Namespace) -> int:
             print("sgtm datagen --from-recordings: --out is required", file=sys.stderr)
             return 2
         print(json.dumps(generate_from_recordings(args.from_recordings, args.out, args.renders_per_state, args.width,
-                                                  args.height, args.n)))
+                                                  args.height, args.n, camera=args.camera)))
         return 0
     if args.n is None or args.seed is None or not args.out:
         print("sgtm datagen: --n, --seed and --out are required (or --relabel DIR)", file=sys.stderr)
         return 2
     try:
         meta = generate(args.n, args.seed, args.out, args.jobs, args.width, args.height, args.states_per_seed,
-                        args.renders_per_state, decoys=args.decoys, during=args.during)
+                        args.renders_per_state, decoys=args.decoys, during=args.during, camera=args.camera)
     except ValueError as e:
         print(f"sgtm datagen: {e}", file=sys.stderr)
         return 2

@@ -4,7 +4,7 @@ trained on).
 
 The services run as their own processes on a bus of their own, all at once, and every figure
 goes through it: detection precision and recall at the operating threshold (an endpoint is
-found when a box centre lies within 10 px at 640x480, a knot at IoU 0.5), the share of boxes
+found when a box centre lies within 25.5 mm of it at the table, a knot at IoU 0.5), the share of boxes
 scored 0.99 or more that are true, the tracer's certain share and correctness in both modes,
 the cage-pinch pixel errors and certain share, the untie rate of the predicted points executed
 in the simulated world beside that of the oracle points on the same knots, and the latency of
@@ -30,10 +30,10 @@ from sgtm.seeds import EVAL_SEED_START
 from services.vision.boxes import iou
 from services.robot import pairing_reaches
 
-ENDPOINT_MATCH_PX = 10.0
+ENDPOINT_MATCH_MM = 25.5
 KNOT_IOU = 0.5
 SCENES_DRAW = 2  # how make_scene draws a state from (seed, i); 2: a random stream per state
-ENDPOINT_TRACE_OK_PX = 6.0
+ENDPOINT_TRACE_OK_MM = 15.3
 
 
 @dataclass
@@ -72,12 +72,13 @@ def make_scene(args: tuple) -> Scene:
     rng = np.random.default_rng([seed, 11, i])
     tier, s = i % 3 + 1, seed + i
     world.reset(tier, s)
+    cam.use_rig(s)  # the camera of this world's cell: its pixels are the ground truth's
     if rng.random() < during:
         execute(world, random_primitive(world, world_truth.analyse(world.cable_points()), rng))
     P = world.cable_points()
     tr = world_truth.analyse(P)
     gt = world_truth.ground_truth(P, project=cam.project, image_size=(width, height), truth=tr)
-    f = cam.render(seed=s)
+    f = cam.render(seed=s, world_seed=s)
     return Scene(tier, s, frame_message(i, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco"),
                  gt, tr, cam.project(P), world.get_state())
 
@@ -142,7 +143,7 @@ class Results:
     latency: dict = field(default_factory=lambda: {"detection": [], "tracing": [], "cagepinch": [], "step": []})
 
 
-def match_detections(boxes: list[m.Box], sc: Scene, width: int, res: Results):
+def match_detections(boxes: list[m.Box], sc: Scene, px_mm: float, res: Results):
     from orchestrator.policy import centre
     """Count detections against the truth; return {truth endpoint index: box}, {truth knot index: box}."""
     eps = [(i, p) for i, (p, v) in enumerate(zip(sc.truth.endpoints_px, sc.truth.endpoints_visible)) if v]
@@ -152,7 +153,7 @@ def match_detections(boxes: list[m.Box], sc: Scene, width: int, res: Results):
         if b.cls == "endpoint":
             tally, cands = res.endpoint, [(i, p) for i, p in eps if i not in got_e]
             best = min(cands, key=lambda ip: math.dist(centre(b.box), ip[1]), default=None)
-            ok = best is not None and math.dist(centre(b.box), best[1]) <= ENDPOINT_MATCH_PX * width / 640
+            ok = best is not None and math.dist(centre(b.box), best[1]) <= ENDPOINT_MATCH_MM * px_mm
             if ok:
                 got_e[best[0]] = b
         else:
@@ -214,18 +215,18 @@ def _world():
 def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Results:
     from tqdm import tqdm
 
-    from orchestrator.pixels import grasp_point  # the grasp targets exactly as the policy makes them
+    from orchestrator.pixels import grasp_point, px_per_mm  # the grasp targets exactly as the policy makes them
     from orchestrator.policy import centre, snap_radius_px
 
     res = Results()
-    width = scenes[0].frame.intrinsics.width
     untie_jobs = []
     for sc in tqdm(scenes, desc="perception", unit="frame", file=sys.stderr):
         t_step, not_step = time.perf_counter(), 0.0
         t = time.perf_counter()
         det = bus.call("detection", m.DetectRequest(id="", frame=sc.frame), timeout=60)
         res.latency["detection"].append((time.perf_counter() - t) * 1e3)
-        got_e, got_k = match_detections(det.boxes, sc, width, res)
+        px_mm = px_per_mm(sc.frame)
+        got_e, got_k = match_detections(det.boxes, sc, px_mm, res)
         knots = [b for b in det.boxes if b.cls == "knot"]
         step_done = False
         for e, eb in got_e.items():
@@ -238,7 +239,7 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
                 ok = False
                 if tr.status == "TRACE_CERTAIN" and tr.paths:
                     end = np.asarray(tr.paths[tr.best][-1])
-                    ok = bool(np.min(np.linalg.norm(sc.centerline_px - end, axis=1)) <= ENDPOINT_TRACE_OK_PX * width / 640)
+                    ok = bool(np.min(np.linalg.norm(sc.centerline_px - end, axis=1)) <= ENDPOINT_TRACE_OK_MM * px_mm)
                 res.endpoint_traces.append((tr.status == "TRACE_CERTAIN", ok))
             if not knots:
                 continue
@@ -396,8 +397,8 @@ def add_parser(sub) -> None:
                         "(they do not depend on the weights, and making them is most of the time)")
     q.add_argument("--jobs", type=int, default=1, help="spawned workers that make the held-out states (each state is "
                    "a pure function of seed and index, so the states do not depend on it)")
-    q.add_argument("--width", type=int, default=640)
-    q.add_argument("--height", type=int, default=480)
+    q.add_argument("--width", type=int, default=None, help="frame width (default: the camera's own)")
+    q.add_argument("--height", type=int, default=None, help="frame height (default: the camera's own)")
 
 
 def run(args) -> int:

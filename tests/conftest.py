@@ -112,9 +112,10 @@ def heldout_scenes():
     out = []
     for i, (tier, seed) in enumerate([(1, 1_000_000), (2, 1_000_001), (1, 1_000_003), (3, 1_000_002), (2, 1_000_004), (3, 1_000_005)]):
         w.reset(tier, seed)
+        cam.use_rig(seed)
         P = w.cable_points()
         gt = truth.ground_truth(P, project=cam.project, image_size=(cam.width, cam.height))
-        f = cam.render(seed=seed)
+        f = cam.render(seed=seed, world_seed=seed)
         out.append((frame_message(i, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "test"), gt, cam.project(P)))
     cam.close()
     return out

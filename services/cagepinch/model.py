@@ -23,11 +23,13 @@ import torch
 from torch import nn
 
 from services.nets import HEIGHT_REFS, UNetLite, channels_last, for_inference, frame_maps
+from services.vision.scale import WORKING_MM_PER_PX
 
 CROP = 96
 TAIL_SIGMA_PX = 2.0  # the incoming segment's Gaussian, in crop pixels
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "cagepinch.pt"
 PAPER_KAPPA = 0.35
+MIN_CROP_MM = 100.0  # the smallest crop, at the table: 40 px of the 2.55 mm frames it was first trained on
 
 
 @dataclass
@@ -47,6 +49,11 @@ class CropGeometry:
 
     def to_frame(self, uv) -> np.ndarray:
         return np.asarray(uv, float) / self.scale + [self.x0, self.y0]
+
+
+def min_crop_px(mm_per_px: float | None) -> float:
+    """The smallest crop side in pixels of frames at `mm_per_px` (None: the first weights' 40 px)."""
+    return 40.0 if mm_per_px is None else MIN_CROP_MM / mm_per_px
 
 
 def crop_geometry(box, pad: float = 0.15, min_size: float = 40.0) -> CropGeometry:
@@ -103,11 +110,12 @@ class EnsembleOutput:
 
 class Ensemble:
     def __init__(self, members: list[CagePinchFCN], kappa: float = PAPER_KAPPA, meta: dict | None = None,
-                 height_ref: str = "table"):
+                 height_ref: str = "table", mm_per_px: float | None = WORKING_MM_PER_PX):
         self.members = members
         self.kappa = kappa
         self.meta = meta or {}
         self.height_ref = height_ref  # what the members were trained on (crop_input's height_ref)
+        self.mm_per_px = mm_per_px  # the scale of the frames they were trained on (None: as they came)
 
     @torch.inference_mode()
     def __call__(self, x: np.ndarray, members: int | None = None) -> EnsembleOutput:
@@ -122,9 +130,11 @@ class Ensemble:
         return EnsembleOutput(pts[0], pts[1], scores[0], scores[1], h)
 
 
-def save(members: list[CagePinchFCN], path: Path, kappa: float, meta: dict, height_ref: str) -> None:
+def save(members: list[CagePinchFCN], path: Path, kappa: float, meta: dict, height_ref: str,
+         mm_per_px: float | None = WORKING_MM_PER_PX) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     torch.save({"widths": members[0].widths, "dec_ch": members[0].dec_ch, "kappa": kappa, "height_ref": height_ref,
+                "mm_per_px": mm_per_px,
                 "members": [m.state_dict() for m in members], "meta": json.dumps(meta)}, path)
 
 
@@ -140,4 +150,4 @@ def load(path: Path = WEIGHTS) -> Ensemble:
     height_ref = ck.get("height_ref", "median")  # weights saved without it were trained so
     if height_ref not in HEIGHT_REFS:
         raise ValueError(f"{path}: unknown height reference {height_ref!r}")
-    return Ensemble(members, float(ck["kappa"]), json.loads(ck.get("meta", "{}")), height_ref)
+    return Ensemble(members, float(ck["kappa"]), json.loads(ck.get("meta", "{}")), height_ref, ck.get("mm_per_px"))

@@ -14,6 +14,7 @@ from schemas import messages as m
 from services.bus import run_service
 from services.cagepinch import model as cagepinch_model
 from services.nets import set_threads
+from services.vision.scale import working
 
 
 class CagePinch:
@@ -23,12 +24,13 @@ class CagePinch:
         self.members = members
 
     def __call__(self, req: m.CagePinchRequest) -> m.CagePinchResult:
-        f = req.frame
-        g = cagepinch_model.crop_geometry(req.crop_box)
-        x = cagepinch_model.crop_input(f.rgb.numpy(), f.depth.numpy(), g, np.asarray(req.trace_tail, float).reshape(-1, 2),
-                         self.ens.height_ref)
+        f = req.frame  # worked on at the ensemble's scale, replied in the frame's pixels
+        w = working(f.rgb.numpy(), f.depth.numpy(), f.intrinsics.fx, self.ens.mm_per_px)
+        g = cagepinch_model.crop_geometry(w.box_from_frame(req.crop_box), min_size=cagepinch_model.min_crop_px(self.ens.mm_per_px))
+        tail = w.from_frame(np.asarray(req.trace_tail, float).reshape(-1, 2))
+        x = cagepinch_model.crop_input(w.rgb, w.depth, g, tail, self.ens.height_ref)
         o = self.ens(x, req.members or self.members)
-        cage, pinch = g.to_frame(o.cage), g.to_frame(o.pinch)
+        cage, pinch = w.to_frame(g.to_frame(o.cage)), w.to_frame(g.to_frame(o.pinch))
         certain = o.cage_score * o.pinch_score >= self.kappa
         return m.CagePinchResult(
             id=req.id, status="NETWORK_CERTAIN" if certain else "NETWORK_UNCERTAIN",

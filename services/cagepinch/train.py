@@ -20,14 +20,14 @@ import torch
 import torch.nn.functional as F
 
 from services.cagepinch import model as cagepinch_model
-from services.nets.datasets import load_split, read_frame
+from services.nets.datasets import load_split, read_frame, sample_mm_per_px, working_scale_of
 from services.nets import frame_maps, set_threads
 from services.nets.training import cosine_with_warmup, split_held_out
 from services.nets.training import step as train_step
 
 TARGET_SIGMA = 2.0  # crop pixels
 TAIL_VERTICES = 10  # the incoming segment: this many centre-line vertices before the knot
-GOOD_PX = 8.0  # a point this close to the oracle's (frame pixels at 640 width) counts as right
+GOOD_MM = 20.4  # a point this close to the oracle's counts as right (8 px of the 2.55 mm frames it was set in)
 
 
 def tail_to_box(tail: np.ndarray, box) -> np.ndarray:
@@ -39,9 +39,10 @@ def tail_to_box(tail: np.ndarray, box) -> np.ndarray:
     return tail[: max(i, 1) + 1]
 
 
-def knot_examples(samples: list[dict], height_ref: str = "table") -> list[dict]:
-    """One example per knot that has an oracle: frame, box, incoming tail, target points, and
-    what its height channel is measured from (services.nets.HEIGHT_REFS)."""
+def knot_examples(samples: list[dict], height_ref: str = "table", mm_per_px: float | None = None) -> list[dict]:
+    """One example per knot that has an oracle: frame, box, incoming tail, target points, what
+    its height channel is measured from (services.nets.HEIGHT_REFS) and its smallest crop (at
+    the frames' scale `mm_per_px`, as the service crops)."""
     out = []
     for s in samples:
         cl = np.asarray(s["centerline"], float)
@@ -54,7 +55,8 @@ def knot_examples(samples: list[dict], height_ref: str = "table") -> list[dict]:
             else:
                 tail = cl[a1: a1 + TAIL_VERTICES + 1][::-1]
             out.append({"sample": s, "box": k["box"], "tail": tail_to_box(tail, k["box"]), "cage": k["cage_px"],
-                        "pinch": k["pinch_px"], "height_ref": height_ref})
+                        "pinch": k["pinch_px"], "height_ref": height_ref,
+                        "min_crop": cagepinch_model.min_crop_px(mm_per_px)})
     return out
 
 
@@ -68,7 +70,7 @@ def _window(ex: dict):
     if "_win" not in ex:
         rgb, depth = read_frame(ex["sample"])
         grey, height = frame_maps(rgb, depth, ex["height_ref"])
-        g = cagepinch_model.crop_geometry(ex["box"])
+        g = cagepinch_model.crop_geometry(ex["box"], min_size=ex["min_crop"])
         m = 0.6 * g.size
         h, w = grey.shape
         x0, y0 = int(max(0, g.x0 - m)), int(max(0, g.y0 - m))
@@ -79,7 +81,7 @@ def _window(ex: dict):
 
 def example_tensors(ex: dict, rng: np.random.Generator | None):
     grey, height, origin = _window(ex)
-    g = cagepinch_model.crop_geometry(ex["box"])
+    g = cagepinch_model.crop_geometry(ex["box"], min_size=ex["min_crop"])
     if rng is not None:  # jitter the crop itself: the detector's boxes are not exact
         j = g.size * 0.08
         g = cagepinch_model.CropGeometry(g.x0 + rng.uniform(-j, j), g.y0 + rng.uniform(-j, j), g.size * rng.uniform(0.9, 1.15))
@@ -132,10 +134,10 @@ def errors_px(ens: cagepinch_model.Ensemble, exs: list[dict], members: int | Non
     return out
 
 
-def calibrate_kappa(errs, width: int = 640, target: float = 0.9) -> float:
+def calibrate_kappa(errs, mm_per_px: float, target: float = 0.9) -> float:
     """The smallest kappa at which the certain predictions are right (both points within
-    GOOD_PX) at least `target` of the time on held-out crops; 1.0 if none is."""
-    good = np.array([max(c, p) <= GOOD_PX * width / 640 for c, p, _ in errs])
+    GOOD_MM) at least `target` of the time on held-out crops; 1.0 if none is."""
+    good = np.array([max(c, p) <= GOOD_MM / mm_per_px for c, p, _ in errs])
     score = np.array([s for _, _, s in errs])
     for kappa in np.linspace(0.0, 0.99, 100):
         sel = score >= kappa
@@ -172,18 +174,20 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     set_threads(threads)
     t0 = time.time()
     tr, va = split_held_out(load_split(data), load_split(val) if val else [], tuple(hold_out))
-    tr_ex, va_ex = knot_examples(tr, height_ref), knot_examples(va, height_ref)
+    mm = working_scale_of(tr)  # None: frames of the first camera, as rendered
+    tr_ex, va_ex = knot_examples(tr, height_ref, mm), knot_examples(va, height_ref, mm)
     if not tr_ex:
         raise FileNotFoundError(f"{data}: no knots with oracle points to train on")
     nets = [train_member(tr_ex, steps, batch, lr, seed + 1000 * i, f"{i + 1}/{members}") for i in range(members)]
-    ens = cagepinch_model.Ensemble(nets, cagepinch_model.PAPER_KAPPA, height_ref=height_ref)
+    ens = cagepinch_model.Ensemble(nets, cagepinch_model.PAPER_KAPPA, height_ref=height_ref, mm_per_px=mm)
     errs = errors_px(ens, va_ex) if va_ex else []
-    kappa_cal = calibrate_kappa(errs) if errs else cagepinch_model.PAPER_KAPPA
+    kappa_cal = calibrate_kappa(errs, sample_mm_per_px(va[0]) if va else 2.55) if errs else cagepinch_model.PAPER_KAPPA
     meta = {"train_knots": len(tr_ex), "val_knots": len(va_ex), "steps": steps, "batch": batch, "seed": seed,
             "members": members, "seconds": round(time.time() - t0), "kappa_paper": cagepinch_model.PAPER_KAPPA, "kappa_calibrated": kappa_cal,
             "val_cage_px_median": float(np.median([e[0] for e in errs])) if errs else None,
-            "val_pinch_px_median": float(np.median([e[1] for e in errs])) if errs else None, "height_ref": height_ref}
-    cagepinch_model.save(nets, out, cagepinch_model.PAPER_KAPPA, meta, height_ref)
+            "val_pinch_px_median": float(np.median([e[1] for e in errs])) if errs else None, "height_ref": height_ref,
+            "mm_per_px": mm}
+    cagepinch_model.save(nets, out, cagepinch_model.PAPER_KAPPA, meta, height_ref, mm)
     print(json.dumps(meta, indent=2))
     return meta
 

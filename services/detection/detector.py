@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from msgspec.structs import replace
 
 from schemas import messages as m
 from services.detection import model as detection_model
@@ -15,6 +16,7 @@ from services.detection import verifier as knot_verifier
 from services.vision.boxes import suppress_overlaps
 from services.detection.knotfilter import kept_knots, not_loops
 from services.nets import channels_last, for_inference
+from services.vision.scale import working
 
 OPERATING_THRESHOLD = 0.99
 PROPOSAL_RAW = 0.1  # the verifier sees knot boxes of this raw score or more (each costs time)
@@ -60,12 +62,23 @@ class Detector:
         """The network's knot boxes of raw score `floor` or more, as (box, raw score), best first."""
         return [(box, raw) for cls, box, raw in detection_model.decode(out, detection_model.Calibration(), floor, self.model.cfg.max_boxes) if cls == "knot"]
 
-    def detect(self, rgb, depth, threshold: float | None = None) -> list[m.Box]:
+    def detect(self, rgb, depth, threshold: float | None = None, fx: float | None = None) -> list[m.Box]:
         """The boxes scored `threshold` (default: the operating threshold) or more."""
-        return self.detect_with_possible(rgb, depth, threshold)[0]
+        return self.detect_with_possible(rgb, depth, threshold, fx)[0]
+
+    def detect_with_possible(self, rgb, depth, threshold: float | None = None,
+                             fx: float | None = None) -> tuple[list[m.Box], list[m.Box]]:
+        """`detect_at_scale` on the frame resampled to the scale the weights were trained at
+        (given the frame's focal length `fx`; without it, the frame as it is), the boxes in the
+        frame's pixels."""
+        mm = self.model.cfg.mm_per_px if fx is not None else None
+        w = working(rgb, depth, fx or 1.0, mm)
+        found, possible = self.detect_at_scale(w.rgb, w.depth, threshold)
+        back = lambda bs: [replace(b, box=tuple(round(v, 2) for v in w.box_to_frame(b.box))) for b in bs]  # noqa: E731
+        return (found, possible) if w.s == 1.0 else (back(found), back(possible))
 
     @torch.inference_mode()
-    def detect_with_possible(self, rgb, depth, threshold: float | None = None) -> tuple[list[m.Box], list[m.Box]]:
+    def detect_at_scale(self, rgb, depth, threshold: float | None = None) -> tuple[list[m.Box], list[m.Box]]:
         """The boxes scored `threshold` or more, and the possible knots: knot boxes scored from
         the possible-knot floor up to below it. Both are kept together (one box per knot, no
         simple loop), so the first list is what it would be alone: a box at the threshold is
@@ -90,7 +103,7 @@ class Detector:
 
     def __call__(self, req: m.DetectRequest) -> m.DetectResult:
         f = req.frame
-        boxes, possible = self.detect_with_possible(f.rgb.numpy(), f.depth.numpy(), req.threshold)
+        boxes, possible = self.detect_with_possible(f.rgb.numpy(), f.depth.numpy(), req.threshold, f.intrinsics.fx)
         return m.DetectResult(id=req.id, frame_seq=f.seq, boxes=boxes,
                               threshold=self.threshold if req.threshold is None else req.threshold, possible_knots=possible)
 

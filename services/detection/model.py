@@ -20,6 +20,7 @@ from torch import nn
 import torch.nn.functional as F
 
 from services.nets import HEIGHT_REFS, UNetLite, frame_maps
+from services.vision.scale import WORKING_MM_PER_PX
 
 CLASSES = ("endpoint", "knot")
 STRIDE = 4
@@ -34,6 +35,9 @@ class DetectorConfig:
     dec_ch: int = 24
     max_boxes: int = 20
     height_ref: str = "table"  # weights saved without it were trained on "median" (see HEIGHT_REFS)
+    # the scale of the frames it sees: the service resamples to it (services/vision/scale.py);
+    # weights saved without it saw frames as they came
+    mm_per_px: float | None = WORKING_MM_PER_PX
 
 
 def frame_input(rgb: np.ndarray, depth: np.ndarray, height_ref: str) -> np.ndarray:
@@ -153,7 +157,7 @@ def load(path: Path = WEIGHTS) -> tuple[CenterNetLite, Calibration, dict]:
     if not path.exists():
         raise FileNotFoundError(f"{path}: no detector weights (train them with `sgtm train detection`)")
     ck = torch.load(path, map_location="cpu", weights_only=False)
-    cfg = DetectorConfig(**{"height_ref": "median"} | {k: tuple(v) if isinstance(v, list) else v
+    cfg = DetectorConfig(**{"height_ref": "median", "mm_per_px": None} | {k: tuple(v) if isinstance(v, list) else v
                                                        for k, v in ck["config"].items()})
     if cfg.height_ref not in HEIGHT_REFS:
         raise ValueError(f"{path}: unknown height reference {cfg.height_ref!r}")

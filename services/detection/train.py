@@ -25,11 +25,11 @@ from services.detection import model as detection_model
 from services.vision.boxes import iou
 from services.detection.knotfilter import kept_knots
 from services.nets import HEIGHT_REFS, set_threads
-from services.nets.datasets import load_split, read_frame
+from services.nets.datasets import load_split, read_frame, sample_mm_per_px, working_scale_of
 from services.nets.training import cosine_with_warmup, split_held_out
 from services.nets.training import step as train_step
 
-MATCH_PX = 10.0  # an endpoint box is right when its centre is this close (at 640 px width)
+MATCH_MM = 25.5  # an endpoint box is right when its centre is this close (10 px of the 2.55 mm frames it was set in)
 MATCH_IOU = 0.5  # a knot box is right at this IoU
 
 
@@ -149,9 +149,10 @@ def make_batch(samples, rng, crop: tuple[int, int], height_ref: str):
 # --- evaluation and calibration -------------------------------------------------------------
 
 
-def match(pred, truth, cls: str, width: int) -> tuple[list[bool], int]:
-    """Greedy matching of predictions (best first) to the frame's true boxes of one class.
-    Returns whether each prediction is true, and how many true boxes were found."""
+def match(pred, truth, cls: str, mm_per_px: float | None = None) -> tuple[list[bool], int]:
+    """Greedy matching of predictions (best first) to the frame's true boxes of one class
+    (endpoints by distance, at the frame's `mm_per_px`; knots by IoU). Returns whether each
+    prediction is true, and how many true boxes were found."""
     tb = [b for c, b in truth if detection_model.CLASSES[c] == cls]
     used = [False] * len(tb)
     flags = []
@@ -162,7 +163,8 @@ def match(pred, truth, cls: str, width: int) -> tuple[list[bool], int]:
                 continue
             if cls == "endpoint":
                 d = math.dist(((box[0] + box[2]) / 2, (box[1] + box[3]) / 2), ((t[0] + t[2]) / 2, (t[1] + t[3]) / 2))
-                q = 1.0 - d / (MATCH_PX * width / 640) if d <= MATCH_PX * width / 640 else -1.0
+                r = MATCH_MM / mm_per_px
+                q = 1.0 - d / r if d <= r else -1.0
             else:
                 q = iou(box, t) if iou(box, t) >= MATCH_IOU else -1.0
             if q > best:
@@ -219,7 +221,7 @@ def evaluate(preds, samples, threshold: float) -> dict:
         tp = fp = found = total = 0
         for pred, s in zip(preds, samples):
             keep = [p for p in pred if p[2] >= threshold]
-            flags, f = match(keep, targets_of(s), cls, s["width"])
+            flags, f = match(keep, targets_of(s), cls, sample_mm_per_px(s))
             tp += sum(flags)
             fp += len(flags) - sum(flags)
             found += f
@@ -261,7 +263,7 @@ def scored_boxes(preds, val, cls: str) -> tuple[np.ndarray, np.ndarray]:
     """The raw score of each predicted box of one class over the frames, and whether it is true."""
     raw, y = [], []
     for pred, s in zip(preds, val):
-        flags, _ = match(pred, targets_of(s), cls, s["width"])
+        flags, _ = match(pred, targets_of(s), cls, sample_mm_per_px(s))
         raw += [p[2] for p in sorted([p for p in pred if p[0] == cls], key=lambda p: -p[2])]
         y += flags
     return np.array(raw, float), np.array(y, bool)
@@ -313,6 +315,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
         if height_ref not in HEIGHT_REFS:
             raise ValueError(f"--height-ref is one of {HEIGHT_REFS}, not {height_ref!r}")
         model.cfg.height_ref = height_ref
+    model.cfg.mm_per_px = working_scale_of(train_s)  # the scale of the frames it learns: the service resamples to it
     opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=1e-4)
     sched = cosine_with_warmup(opt, steps) if steps else None  # --steps 0 --init W: calibrate W again
     t0 = time.time()
@@ -337,7 +340,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
             "hold_out": list(hold_out), "calibrated_on": calibrate_on, "calibration_frames": len(cal_s),
             "calibrated_on_kept_boxes": calibrate_kept, "cumulative_at": cumulative_at, "added_stage": add_stage or None,
             "added_blocks": list(add_blocks) or None, "widths": list(model.cfg.widths), "depths": list(model.cfg.depths),
-            "height_ref": model.cfg.height_ref}
+            "height_ref": model.cfg.height_ref, "mm_per_px": model.cfg.mm_per_px}
     if init and not steps:  # calibrated again: keep how the weights were trained
         meta["trained"] = init_meta.get("trained", init_meta)
     elif init:  # trained on: keep how the weights it started from were made

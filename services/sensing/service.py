@@ -26,11 +26,11 @@ log = logging.getLogger("sgtm.sensing")
 
 
 class SimSensing:
-    def __init__(self, bus: Bus, width: int, height: int, wait_s: float = 10.0):
+    def __init__(self, bus: Bus, width: int | None, height: int | None, camera: str = "phoxi", wait_s: float = 10.0):
         from services.world.world import World
 
         self.world = World()
-        self.size = (width, height)
+        self.size, self.kind = (width, height), camera
         self.camera = None  # made in the thread that renders: a GL context belongs to one thread
         self.wait_s = wait_s
         self.latest: m.SimState | None = None
@@ -55,11 +55,11 @@ class SimSensing:
         if self.camera is None:
             from services.world.camera import Camera
 
-            self.camera = Camera(self.world, *self.size)
+            self.camera = Camera(self.world, *self.size, kind=self.kind)
         self.world.set_state({k: a.numpy() for k, a in state.state.items()})
         # noise and lighting: a pure function of the state's render seed (the motion service
         # derives it from the world seed and the states since the reset)
-        f = self.camera.render(seed=state.render_seed)
+        f = self.camera.render(seed=state.render_seed, world_seed=state.seed)
         self.seq += 1
         return frame_message(self.seq, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco")
 
@@ -101,8 +101,10 @@ class FileSensing:
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--source", choices=["mujoco", "files"], default="mujoco")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--camera", choices=["phoxi", "legacy"], default="phoxi",
+                   help="source mujoco: the real cell's PhoXi (1032x772, default) or the earlier far-away camera")
+    p.add_argument("--width", type=int, default=None, help="frame width (default: the camera's own)")
+    p.add_argument("--height", type=int, default=None, help="frame height (default: the camera's own)")
     p.add_argument("--dir", default=None, help="folder of frames (source files)")
 
 
@@ -111,7 +113,7 @@ def make_handler(args, bus: Bus):
         if not args.dir:
             raise SystemExit("--source files needs --dir FOLDER")
         return FileSensing(args.dir)
-    return SimSensing(bus, args.width, args.height)
+    return SimSensing(bus, args.width, args.height, args.camera)
 
 
 def main(argv: list[str] | None = None) -> int:

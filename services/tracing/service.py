@@ -13,16 +13,20 @@ from __future__ import annotations
 from schemas import messages as m
 from services.bus import run_service
 from services.tracing.tracer import Tracer, TracerConfig
-from services.vision.scale import metres_per_pixel
+from services.vision.scale import metres_per_pixel, working
 
 
 def trace(tracer: Tracer, req: m.TraceRequest) -> m.TraceResult:
-    rgb, mpp = req.frame.rgb.numpy(), metres_per_pixel(req.frame.depth.numpy(), req.frame.intrinsics.fx)
-    out = tracer.trace(rgb, req.start, req.mode, [tuple(b.box) for b in req.targets], mpp,
-                       [tuple(b.box) for b in req.possible_knots])
-    paths = [[(round(float(u), 2), round(float(v), 2)) for u, v in p.pts] for p in out.paths]
+    """Trace at the working scale (the request's frame resampled to WORKING_MM_PER_PX, as
+    every camera is), reply in the request frame's pixels."""
+    f = req.frame
+    w = working(f.rgb.numpy(), f.depth.numpy(), f.intrinsics.fx)
+    mpp = metres_per_pixel(w.depth, w.fx)
+    out = tracer.trace(w.rgb, tuple(w.from_frame(req.start)), req.mode, [w.box_from_frame(b.box) for b in req.targets],
+                       mpp, [w.box_from_frame(b.box) for b in req.possible_knots])
+    paths = [[(round(float(u), 2), round(float(v), 2)) for u, v in w.to_frame(p.pts)] for p in out.paths]
     return m.TraceResult(id=req.id, status=out.status, paths=paths, best=out.best if paths else -1,
-                         end_box=tuple(round(float(x), 2) for x in out.end_box), target=out.target,
+                         end_box=tuple(round(float(x), 2) for x in w.box_to_frame(out.end_box)), target=out.target,
                          length_m=round(float(out.paths[0].length_m), 4) if out.paths else 0.0, reason=out.reason)
 
 

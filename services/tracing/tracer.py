@@ -3,9 +3,11 @@
 From a start pixel it keeps a beam of candidate paths over the cable's pixels and expands each
 by successor points that do not turn sharply from its direction. A path ends on entering a
 target box (knot mode), after a fixed length along the cable (endpoint mode), or where the
-cable ends (a dead end). A box is fitted to the end points of all final paths: wider than 24 px
-(knot mode) or 12 px (endpoint mode) in frames of the paper's 1032 px width (scaled with the
-frame's width) gives TRACE_UNCERTAIN; otherwise TRACE_CERTAIN with the best path. In knot
+cable ends (a dead end). A box is fitted to the end points of all final paths: wider than
+`knot_box_mm` (knot mode) or `endpoint_box_mm` (endpoint mode) gives TRACE_UNCERTAIN;
+otherwise TRACE_CERTAIN with the best path. The paper's 24 px and 12 px were pixels of its
+camera; every size here is in millimetres at the table, turned into pixels by the frame's own
+scale (from its depth), so that any camera at any distance traces alike. In knot
 mode, a best path that passes through a possible knot (a knot box the detector scored below its
 operating threshold) before its target is TRACE_UNCERTAIN too: the knot first from the start
 may be the one the detector was unsure of, and the target the one after it.
@@ -31,24 +33,24 @@ import numpy as np
 
 from services.vision.cable import cable_mask
 
-PAPER_WIDTH_PX = 1032.0
-
-
 @dataclass
 class TracerConfig:
-    step_px: float = 6.0  # successor distance at 1032 px width (scaled)
+    # sizes in millimetres at the table: the pixel sizes the tracer was tuned with (6, 8, 3, 24
+    # and 12 px of a 1032 px wide frame, scaled to the 640 px frames of 2.55 mm per pixel it
+    # ran on), kept at their meaning
+    step_mm: float = 9.5  # successor distance
     max_turn_deg: float = 40.0  # successors turning more than this are not candidates
     n_turns: int = 9  # candidate directions spread over [-max_turn, +max_turn]
     beam: int = 12  # paths kept per step
     children: int = 3  # successors of one path that compete for the beam
     cable_children: int = 4  # ... in cable mode, which must get through loosened knots
-    merge_px: float = 3.0  # paths whose heads meet with the same heading are one hypothesis
-    knot_box_px: float = 24.0  # end-box size above which a knot trace is uncertain (1032 px)
-    endpoint_box_px: float = 12.0  # ... an endpoint-grasp trace (1032 px)
+    merge_mm: float = 4.7  # paths whose heads meet with the same heading are one hypothesis
+    knot_box_mm: float = 38.0  # end-box size above which a knot trace is uncertain
+    endpoint_box_mm: float = 19.0  # ... an endpoint-grasp trace
     endpoint_length_m: float = 0.05  # endpoint mode stops this far along the cable
     max_length_m: float = 3.0  # no trace is longer than the cable
     max_steps: int = 600
-    snap_px: float = 8.0  # the start may lie this far from the cable (1032 px)
+    snap_mm: float = 12.6  # the start may lie this far from the cable
     min_dead_end_steps: int = 4  # shorter dead ends (the plug's own tip) are not final paths
     turn_weight: float = 1.0
     center_weight: float = 0.6
@@ -112,9 +114,15 @@ class Tracer:
         `possible_knots` (knot mode): boxes the best path must not pass through to be certain."""
         cfg = self.cfg
         h, w = rgb.shape[:2]
-        scale = w / PAPER_WIDTH_PX
-        step = max(2.0, cfg.step_px * scale)
         mask = cable_mask(rgb)
+        # pixels per millimetre on the cable, from the frame's own depth
+        if np.ndim(metres_per_px) == 0:
+            mpp_cable = float(metres_per_px)
+        else:
+            mpp_all = np.asarray(metres_per_px)
+            mpp_cable = float(np.median(mpp_all[mask > 0] if mask.any() else mpp_all))
+        scale = 1.0 / (1000.0 * mpp_cable)
+        step = max(2.0, cfg.step_mm * scale)
         # centre-line strength: distance to the background, so paths keep to the middle
         dist = cv2.distanceTransform(mask, cv2.DIST_L2, 3)
         near = cv2.dilate(mask, np.ones((3, 3), np.uint8))
@@ -130,10 +138,10 @@ class Tracer:
                 return float(mpp)
             return float(mpp_map[min(h - 1, max(0, int(v))), min(w - 1, max(0, int(u)))])
 
-        s = self._snap(mask, start, cfg.snap_px * scale)
+        s = self._snap(mask, start, cfg.snap_mm * scale)
         if s is None:
             return TraceOutput("TRACE_OFF_CABLE", [], -1, (start[0], start[1], start[0], start[1]),
-                               reason=f"no cable pixel within {cfg.snap_px * scale:.1f} px of the start {start}", mask=mask)
+                               reason=f"no cable pixel within {cfg.snap_mm * scale:.1f} px of the start {start}", mask=mask)
 
         limit_m = cfg.endpoint_length_m if mode == "endpoint" else cfg.max_length_m
         targeted = mode in ("knot", "cable")
@@ -147,7 +155,7 @@ class Tracer:
             if on_cable(*p) and on_cable(s[0] + 0.5 * step * math.cos(ang), s[1] + 0.5 * step * math.sin(ang)):
                 beam.append(Path(np.array([s, p], float), float(ang), score=float(dist[int(p[1]), int(p[0])]) * cfg.center_weight,
                                  length_px=step, length_m=step * m_per_px(*p)))
-        beam = self._merge(beam, cfg.merge_px * scale * 2)
+        beam = self._merge(beam, cfg.merge_mm * scale * 2)
         finals: list[Path] = []
         steps = 0
         while beam and steps < cfg.max_steps:
@@ -191,7 +199,7 @@ class Tracer:
                     else:
                         nxt.append(np_)
             nxt.sort(key=lambda p: -p.score)
-            beam = self._merge(nxt, cfg.merge_px * scale)[: cfg.beam]
+            beam = self._merge(nxt, cfg.merge_mm * scale)[: cfg.beam]
         for p in beam:  # out of budget: still an end
             p.done = "steps"
         finals += beam
@@ -202,9 +210,9 @@ class Tracer:
         # in knot mode a path reaching a target is worth more than one that ran out
         finals.sort(key=lambda p: (p.done != "target" if targeted else False, -p.score / max(1, len(p.pts))))
         if mode != "cable":  # cable mode keeps every route to the end: their lengths tell them apart
-            finals = self._merge(finals, cfg.merge_px * scale)
+            finals = self._merge(finals, cfg.merge_mm * scale)
         end_box = _box_of([tuple(p.pts[-1]) for p in finals])
-        limit_px = (cfg.endpoint_box_px if mode == "endpoint" else cfg.knot_box_px) * scale
+        limit_px = (cfg.endpoint_box_mm if mode == "endpoint" else cfg.knot_box_mm) * scale
         wide = max(end_box[2] - end_box[0], end_box[3] - end_box[1]) > limit_px
         best = finals[0]
         passed = boxes_passed(best.pts[:-1], possible_knots) if mode == "knot" else []

@@ -1,8 +1,19 @@
-"""Metres per pixel from the frame's own depth and focal length (a pinhole camera)."""
+"""Scale from the camera: metres per pixel from a frame's own depth and focal length (a pinhole
+camera), and the resampling that gives every camera, at any distance, the same scale in the
+networks and the tracer (WORKING_MM_PER_PX).
+
+A perception service resamples its request's frame to the working scale, works there, and
+replies in the request frame's pixels (`to_frame`). A frame already as coarse as the working
+scale is used as it is (nothing is ever upsampled).
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+WORKING_MM_PER_PX = 1.5  # a 1032 x 772 PhoXi frame at 1 m (0.92 mm per pixel) becomes about 633 x 473
 
 
 def metres_per_pixel(depth: np.ndarray, fx: float) -> np.ndarray:
@@ -11,3 +22,61 @@ def metres_per_pixel(depth: np.ndarray, fx: float) -> np.ndarray:
     valid = depth > 0
     fill = float(np.median(depth[valid])) if valid.any() else 1.0
     return np.where(valid, depth, fill).astype(np.float32) / float(fx)
+
+
+def table_mm_per_pixel(depth: np.ndarray, fx: float) -> float:
+    """Millimetres per pixel at the table: the median depth of the frame's middle (the table
+    fills it; the floor or the robot may fill the margins) over the focal length."""
+    h, w = depth.shape
+    mid = depth[h // 4: 3 * h // 4, w // 4: 3 * w // 4]
+    valid = mid[mid > 0]
+    return 1000.0 * (float(np.median(valid)) if len(valid) else 1.0) / float(fx)
+
+
+@dataclass(frozen=True)
+class Working:
+    """A frame at the working scale: `s` working pixels per frame pixel (<= 1)."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    fx: float
+    s: float
+
+    def to_frame(self, uv) -> np.ndarray:
+        """Working pixels (..., 2) to the request frame's pixels (pixel centres map to centres)."""
+        return (np.asarray(uv, float) + 0.5) / self.s - 0.5
+
+    def from_frame(self, uv) -> np.ndarray:
+        return (np.asarray(uv, float) + 0.5) * self.s - 0.5
+
+    def box_to_frame(self, box) -> tuple[float, float, float, float]:
+        (x0, y0), (x1, y1) = self.to_frame([box[0], box[1]]), self.to_frame([box[2], box[3]])
+        return float(x0), float(y0), float(x1), float(y1)
+
+    def box_from_frame(self, box) -> tuple[float, float, float, float]:
+        (x0, y0), (x1, y1) = self.from_frame([box[0], box[1]]), self.from_frame([box[2], box[3]])
+        return float(x0), float(y0), float(x1), float(y1)
+
+
+def working(rgb: np.ndarray, depth: np.ndarray, fx: float, mm_per_px: float | None = WORKING_MM_PER_PX,
+            s: float | None = None) -> Working:
+    """The frame resampled to `mm_per_px` (None: as it is), or by the factor `s` when given.
+    Intensity by area averaging; depth by averaging the pixels that have depth (a pixel that is
+    mostly hole stays a hole)."""
+    if mm_per_px is None and s is None:
+        return Working(rgb, depth, float(fx), 1.0)
+    if s is None:
+        s = min(1.0, table_mm_per_pixel(depth, fx) / mm_per_px)
+    if s > 0.98:  # within 2%: not worth a blur
+        return Working(rgb, depth, float(fx), 1.0)
+    import cv2
+
+    h, w = depth.shape
+    size = (max(1, int(round(w * s))), max(1, int(round(h * s))))
+    s = size[0] / w  # exact, so pixel maps hold on both axes to within a pixel's rounding
+    rgb_s = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    valid = (depth > 0).astype(np.float32)
+    num = cv2.resize(depth * valid, size, interpolation=cv2.INTER_AREA)
+    den = cv2.resize(valid, size, interpolation=cv2.INTER_AREA)
+    depth_s = np.where(den >= 0.5, num / np.maximum(den, 1e-6), 0.0).astype(np.float32)
+    return Working(rgb_s, depth_s, float(fx) * s, s)

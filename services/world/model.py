@@ -89,7 +89,12 @@ FINGER_CLOSED = CABLE_RADIUS + 0.0005 + FINGER_HALF
 # --- robot layout ---------------------------------------------------------------------
 # The arms' reach and speeds are the robot's, in services/robot.
 from services.robot import ARM_BASES, ARM_NAMES, ARM_REACH, ARM_Z_MAX, ARM_Z_MIN  # noqa: E402,F401
-HAND_HOME = np.array([[-0.22, -0.40, 0.12], [0.22, -0.40, 0.12]])   # seen at the image bottom
+# The grippers' home: above the table's near edge, where the real cell's camera sees them across
+# the bottom of its frame. It varies with the world seed (`hand_home`), as a real cell's arm
+# poses do between runs, within HOME_JITTER.
+HAND_HOME = np.array([[-0.22, -0.31, 0.11], [0.22, -0.31, 0.11]])
+HOME_JITTER = np.array([0.04, 0.03, 0.02])
+HAND_CLEAR = np.array([[-0.30, -0.55, 0.50], [0.30, -0.55, 0.50]])  # out of the way while the cable is laid
 PARK = np.array([[-1.0, 0.0, -3.0], [1.0, 0.0, -3.0]])             # unused cages
 PARK_FLOOR = np.array([[-1.0, 0.5, -3.0], [1.0, 0.5, -3.0]])
 LIFT_PARK = np.array([[-2.0, 0.0, -4.0], [2.0, 0.0, -4.0]])
@@ -108,6 +113,12 @@ CONTACT_SOLREF = "0.002 1"
 CONTACT_SOLIMP = "0.95 0.99 0.001"
 EDGE_SOLREF = "0.002 1"
 EDGE_SOLIMP = "0.99 0.9999 0.001"
+
+
+def hand_home(seed: int) -> np.ndarray:
+    """The grippers' home positions (2 x 3) in the world of `seed`: a pure function of it."""
+    rng = np.random.default_rng([int(seed), 7077])
+    return HAND_HOME + rng.uniform(-1.0, 1.0, (2, 3)) * HOME_JITTER
 
 
 def _hand_xml(a: int) -> str:

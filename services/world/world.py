@@ -86,6 +86,7 @@ class World:
         self.mode = np.zeros(2, int)                 # per arm: open / pinch / cage
         self.grip_segment = np.full(2, -1)
         self.yaw = np.zeros(2)
+        self.home_pos = world_model.HAND_HOME.copy()  # where the grippers wait (per world seed, `reset`)
         # cage rings: per arm and ring (world_model.CAGE_SLICES) the caged segment (-1: empty) and the
         # ring centre at the previous step (for its velocity)
         self.ring_seg = np.full((2, len(world_model.CAGE_SLICES)), -1)
@@ -293,6 +294,7 @@ class World:
             "grip_mode": self.mode.copy(),
             "grip_segment": self.grip_segment.copy(),
             "yaw": self.yaw.copy(),
+            "home": self.home_pos.copy(),
             "ring_seg": self.ring_seg.copy(),
             "ring_prev": self.ring_prev.copy(),
             "xfrc_applied": d.xfrc_applied.copy(),
@@ -317,6 +319,7 @@ class World:
             self._fingers(a, self.mode[a] == MODE_PINCH)
         self.grip_segment[:] = s["grip_segment"]
         self.yaw[:] = s["yaw"]
+        self.home_pos[:] = s.get("home", world_model.HAND_HOME)
         self.ring_seg[:] = s.get("ring_seg", -1)
         self.ring_prev[:] = s.get("ring_prev", 0.0)
         if "xfrc_applied" in s:
@@ -324,10 +327,10 @@ class World:
         mujoco.mj_forward(m, d)
 
     # --- initial states -----------------------------------------------------------------
-    def _park_all(self):
+    def _park_all(self, hands=None):
         d, ids = self.data, self.ids
         for a in range(2):
-            d.mocap_pos[ids.hand[a]] = world_model.HAND_HOME[a]
+            d.mocap_pos[ids.hand[a]] = self.home_pos[a] if hands is None else hands[a]
             d.mocap_quat[ids.hand[a]] = _yaw_quat(0.0)
             self._fingers(a, False)
             self._park_cage(a)
@@ -374,7 +377,9 @@ class World:
         (tier, seed): the same arguments give bit-identical qpos. `decoys` (training data
         only) lays those knots as look-alike unknots (`knots.layout`)."""
         lay = knot_shapes.layout(tier, seed, decoys=tuple(decoys))
+        self.home_pos[:] = world_model.hand_home(seed)
         self._clear()
+        self._park_all(hands=world_model.HAND_CLEAR)  # the arms out of the way while the cable is laid
         self.set_cable(lay.points)
         # bending ramp: 2% for 0.3 s, up to 100% over 0.7 s (SIM-NOTES)
         self.set_bending(0.02)
@@ -388,6 +393,8 @@ class World:
         heights = (0.0, 0.0)
         if drop:
             heights = self._lift_and_drop(lay.knot_vertex_ranges)
+        for a in range(2):  # then home, above the laid cable
+            self.data.mocap_pos[self.ids.hand[a]] = self.home_pos[a]
         self.data.time = 0.0
         self.info = ResetInfo(tier, seed, lay.knots, lay.knot_vertex_ranges, heights, 0.0,
                               lay.attempts)
@@ -518,7 +525,7 @@ class World:
     def home(self, arm, speed: float = DEFAULT_SPEED) -> float:
         a = arm_index(arm)
         t = self.release(a) if self.mode[a] != MODE_OPEN else 0.0
-        return t + self.move(a, world_model.HAND_HOME[a], speed, yaw=0.0, check=False)
+        return t + self.move(a, self.home_pos[a], speed, yaw=0.0, check=False)
 
     def nearest_cable_point(self, point) -> tuple[float, int, float, np.ndarray]:
         """(distance, segment, fraction, closest point) from `point` to the cable centre line.
