@@ -16,6 +16,7 @@ and labelled from the ground truth, projected through the camera's true pose:
                                  each crossing, the cable's centre line (m, so labels can be
                                  derived again), the camera, tier, seed, state
     DIR/meta.json                how it was made
+    DIR/options.json             the options it was made with (checked by --resume)
 
 With `--during SHARE` each world seed gives one state instead, made as `sgtm eval perception`
 makes its held-out states: the initial state or, for that share of the seeds, the state after
@@ -199,10 +200,31 @@ def make_chain(args: tuple) -> list[dict]:
     return out
 
 
-def write_samples(root: Path, chains, n: int, coco: dict, bar=None) -> int:
-    """Write the samples of `chains` (lists of samples) as frames 0, 1, ... up to `n`."""
-    written = 0
-    with open(root / "labels.jsonl", "w") as lf:
+def kept_chains(root: Path, per_chain: int, coco: dict) -> int:
+    """For a resumed run: how many world seeds' frames labels.jsonl holds whole (a seed's
+    `per_chain` frames, each a complete line); the rest of the file is cut off, the kept frames
+    go into `coco`."""
+    path = root / "labels.jsonl"
+    lines = []
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                lines.append(json.loads(line))
+            except json.JSONDecodeError:  # the line a kill cut short
+                break
+    chains = len(lines) // per_chain
+    kept = lines[: chains * per_chain]
+    path.write_text("".join(json.dumps(s) + "\n" for s in kept))
+    for s in kept:
+        _add_coco(coco, s)
+    return chains
+
+
+def write_samples(root: Path, chains, n: int, coco: dict, bar=None, start: int = 0) -> int:
+    """Write the samples of `chains` (lists of samples) as frames `start`, `start` + 1, ... up
+    to `n` (after the `start` frames labels.jsonl already holds)."""
+    written = start
+    with open(root / "labels.jsonl", "a" if start else "w") as lf:
         for chain in chains:
             for s in chain:
                 if written >= n:
@@ -319,7 +341,10 @@ def generate_from_recordings(paths: list[str], out: str, renders_per_state: int 
 def generate(n: int, seed: int, out: str, jobs: int = 1, width: int | None = None, height: int | None = None,
              states_per_seed: int = STATES_PER_SEED, renders_per_state: int = RENDERS_PER_STATE,
              allow_eval_seeds: bool = False, progress: bool = True, decoys: float = 0.0,
-             during: float | None = None, camera: str = "phoxi") -> dict:
+             during: float | None = None, camera: str = "phoxi", resume: bool = False) -> dict:
+    """`n` frames of world seeds `seed`, `seed` + 1, ... into `out`. With `resume`, the world
+    seeds whose frames an interrupted run already wrote whole are kept and the rest made (each
+    seed's frames are a pure function of the seed: the folder is the one a single run makes)."""
     if during is not None:
         if not 0.0 <= during <= 1.0:
             raise ValueError(f"--during is a share of the seeds, from 0 to 1 (got {during})")
@@ -337,16 +362,24 @@ def generate(n: int, seed: int, out: str, jobs: int = 1, width: int | None = Non
     tasks = [((i % 3) + 1, seed + i, states_per_seed, renders_per_state, width, height, decoys, during, camera)
              for i in range(n_chains)]
     coco = empty_coco()
+    options = {"seed": seed, "states_per_seed": states_per_seed, "renders_per_state": renders_per_state, "camera": camera,
+               "width": width, "height": height, "decoys": decoys, "during": during}
+    if resume and (root / "options.json").exists() and json.loads((root / "options.json").read_text()) != options:
+        raise ValueError(f"--resume: {root} was made with other options ({(root / 'options.json').read_text().strip()})")
+    (root / "options.json").write_text(json.dumps(options))
+    done = kept_chains(root, states_per_seed * renders_per_state, coco) if resume else 0
+    tasks = tasks[done:]
     t0 = time.time()
     bar = None
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=n, unit="frame", desc="datagen", file=sys.stderr)
+        bar = tqdm(total=n, unit="frame", desc="datagen", file=sys.stderr, initial=min(n, len(coco["images"])))
     ctx = mp.get_context("spawn")  # never fork: a forked MuJoCo/GL or Zenoh state hangs
-    pool = ctx.Pool(jobs) if jobs > 1 else None
+    pool = ctx.Pool(jobs) if jobs > 1 and tasks else None
     try:
-        written = write_samples(root, pool.imap(make_chain, tasks) if pool else map(make_chain, tasks), n, coco, bar)
+        written = write_samples(root, pool.imap(make_chain, tasks) if pool else map(make_chain, tasks), n, coco, bar,
+                                start=len(coco["images"]))
     finally:
         if pool:
             pool.terminate()
@@ -370,6 +403,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--from-recordings", nargs="+", metavar="MCAP", default=None,
                    help="instead: frames of the world states in these rollout recordings (training seeds only)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (spawned)")
+    p.add_argument("--resume", action="store_true",
+                   help="keep the world seeds an interrupted run with the same options wrote whole, make the rest")
     p.add_argument("--camera", choices=("phoxi", "legacy"), default="phoxi", help="the simulated camera (default phoxi)")
     p.add_argument("--width", type=int, default=None, help="rendered frame width (default: the camera's own)")
     p.add_argument("--height", type=int, default=None, help="rendered frame height (default: the camera's own)")
@@ -399,7 +434,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         meta = generate(args.n, args.seed, args.out, args.jobs, args.width, args.height, args.states_per_seed,
-                        args.renders_per_state, decoys=args.decoys, during=args.during, camera=args.camera)
+                        args.renders_per_state, decoys=args.decoys, during=args.during, camera=args.camera,
+                        resume=args.resume)
     except ValueError as e:
         print(f"sgtm datagen: {e}", file=sys.stderr)
         return 2

@@ -45,6 +45,10 @@ class Scene:
     analysis: object  # services.world.truth.Truth
     centerline_px: np.ndarray
     state: dict
+    robot: np.ndarray | None = None  # packed bits (np.packbits) of the pixels the robot's arms and grippers fill
+
+
+ROBOT_NEAR_MM = 15.0  # a false box whose centre lies this close to the robot is counted on it
 
 
 _WORKER: dict = {}
@@ -79,8 +83,13 @@ def make_scene(args: tuple) -> Scene:
     tr = world_truth.analyse(P)
     gt = world_truth.ground_truth(P, project=cam.project, image_size=(width, height), truth=tr)
     f = cam.render(seed=s, world_seed=s)
+    robot = None
+    if f.classes is not None:
+        from services.world import phoxi
+
+        robot = np.packbits(f.classes == phoxi.ROBOT)
     return Scene(tier, s, frame_message(i, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco"),
-                 gt, tr, cam.project(P), world.get_state())
+                 gt, tr, cam.project(P), world.get_state(), robot)
 
 
 def _made_scenes(tasks: list[tuple], jobs: int, width: int, height: int):
@@ -140,6 +149,7 @@ class Results:
     cp_certain: list = field(default_factory=list)
     untie_pred: list = field(default_factory=list)
     untie_oracle: list = field(default_factory=list)
+    false_on_robot: dict = field(default_factory=lambda: {"endpoint": 0, "knot": 0})  # false boxes at the robot
     latency: dict = field(default_factory=lambda: {"detection": [], "tracing": [], "cagepinch": [], "step": []})
 
 
@@ -164,6 +174,8 @@ def match_detections(boxes: list[m.Box], sc: Scene, px_mm: float, res: Results):
                 got_k[best[0]] = b
         tally.tp += ok
         tally.fp += not ok
+        if not ok and near_robot(sc, centre(b.box), ROBOT_NEAR_MM * px_mm):
+            res.false_on_robot[b.cls] += 1
         if b.score >= 0.99:
             tally.hi_all += 1
             tally.hi_true += ok
@@ -172,6 +184,21 @@ def match_detections(boxes: list[m.Box], sc: Scene, px_mm: float, res: Results):
     res.knot.truth += len(kn)
     res.knot.found += len(got_k)
     return got_e, got_k
+
+
+def near_robot(sc: Scene, uv, radius_px: float) -> bool:
+    """Does pixel `uv` lie within `radius_px` of a pixel the robot fills in the scene's frame?"""
+    if sc.robot is None:
+        return False
+    K = sc.frame.intrinsics
+    mask = np.unpackbits(sc.robot, count=K.width * K.height).reshape(K.height, K.width)
+    r = int(math.ceil(radius_px))
+    u, v = int(round(uv[0])), int(round(uv[1]))
+    win = mask[max(0, v - r): v + r + 1, max(0, u - r): u + r + 1]
+    if not win.any():
+        return False
+    vv, uu = np.nonzero(win)
+    return bool(np.min(np.hypot(uu + max(0, u - r) - u, vv + max(0, v - r) - v)) <= radius_px)
 
 
 def first_knot_from(sc: Scene, endpoint: int, among=None) -> int | None:
@@ -289,6 +316,7 @@ def summary(res: Results) -> dict:
         "knot_precision": round(res.knot.precision(), 4), "knot_recall": round(res.knot.recall(), 4),
         "endpoint_precision_at_0.99": round(res.endpoint.hi_true / max(1, res.endpoint.hi_all), 4),
         "knot_precision_at_0.99": round(res.knot.hi_true / max(1, res.knot.hi_all), 4),
+        "false_endpoints_on_robot": res.false_on_robot["endpoint"], "false_knots_on_robot": res.false_on_robot["knot"],
         "trace_certain_share": share(certain), "trace_certain_correct": share([r for c, r, _ in res.traces if c]),
         "trace_certain_correct_of_detected": share([r for c, _, r in res.traces if c]),
         "endpoint_trace_certain_share": share(ecertain),
@@ -307,6 +335,7 @@ def print_table(d: dict) -> None:
     rows = [("endpoints: precision / recall", f"{d['endpoint_precision']:.3f} / {d['endpoint_recall']:.3f}", "0.97 / 0.99"),
             ("knots: precision / recall", f"{d['knot_precision']:.3f} / {d['knot_recall']:.3f}", "0.95 / 0.97"),
             ("share true of boxes >= 0.99 (endpoint, knot)", f"{d['endpoint_precision_at_0.99']:.3f}, {d['knot_precision_at_0.99']:.3f}", "0.99"),
+            ("false boxes at the robot (endpoints, knots)", f"{d['false_endpoints_on_robot']}, {d['false_knots_on_robot']}", "0, 0"),
             ("knot traces: certain share / certain correct", f"{d['trace_certain_share']} / {d['trace_certain_correct']}", "- / 0.98"),
             ("  certain correct, of the knots detected", f"{d['trace_certain_correct_of_detected']}", "0.98"),
             ("endpoint traces: certain share / correct", f"{d['endpoint_trace_certain_share']} / {d['endpoint_trace_correct']}", ""),

@@ -17,7 +17,6 @@ the image's width.
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 from pathlib import Path

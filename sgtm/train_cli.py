@@ -32,8 +32,12 @@ def add_common_args(p: argparse.ArgumentParser, weights: str, steps: int, batch:
     p.add_argument("--threads", type=int, default=1, help="torch threads (more only on an idle machine: busy OpenMP threads on shared cores slow each other many times over)")
 
 
+RESUME_HELP = "go on from the checkpoint an interrupted run with the same options left beside --out"
+
+
 def add_detection(p: argparse.ArgumentParser) -> None:
     add_common_args(p, shipped("detection", "detector.pt"), steps=3000, batch=8)
+    p.add_argument("--resume", action="store_true", help=RESUME_HELP)
     p.add_argument("--crop", type=int, default=256, help="training crop side (the network is fully convolutional)")
     p.add_argument("--init", default=None, help="continue training from these weights (with --steps 0: calibrate them again)")
     p.add_argument("--calibrate-on", choices=("all", "generated"), default="all",
@@ -73,6 +77,8 @@ def add_verifier(p: argparse.ArgumentParser) -> None:
 
 def add_cagepinch(p: argparse.ArgumentParser) -> None:
     add_common_args(p, shipped("cagepinch", "cagepinch.pt"), steps=2000, batch=16)
+    p.add_argument("--resume", action="store_true", help=RESUME_HELP + " (members finished before the interruption)")
+    p.add_argument("--init", default=None, help="start each member from these weights' member (as many members as they have)")
     p.add_argument("--members", type=int, default=3, help="ensemble members (different initialisations)")
     p.add_argument("--height-ref", choices=HEIGHT_REFS, default="table",
                    help="what the crop's height channel is measured from (see services.nets.HEIGHT_REFS; the shipped "

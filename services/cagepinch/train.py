@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from services.cagepinch import model as cagepinch_model
 from services.nets.datasets import load_split, read_frame, sample_mm_per_px, working_scale_of
 from services.nets import frame_maps, set_threads
-from services.nets.training import cosine_with_warmup, split_held_out
+from services.nets.training import checkpoint_path, cosine_with_warmup, load_checkpoint, save_checkpoint, split_held_out
 from services.nets.training import step as train_step
 
 TARGET_SIGMA = 2.0  # crop pixels
@@ -146,12 +146,14 @@ def calibrate_kappa(errs, mm_per_px: float, target: float = 0.9) -> float:
     return 1.0
 
 
-def train_member(exs, steps: int, batch: int, lr: float, seed: int, label: str) -> cagepinch_model.CagePinchFCN:
+def train_member(exs, steps: int, batch: int, lr: float, seed: int, label: str,
+                 start: cagepinch_model.CagePinchFCN | None = None) -> cagepinch_model.CagePinchFCN:
+    """One member, from scratch or on from `start` (trained further in place)."""
     from tqdm import tqdm
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    net = cagepinch_model.CagePinchFCN()
+    net = start if start is not None else cagepinch_model.CagePinchFCN()
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=1e-4)
     sched = cosine_with_warmup(opt, steps)
     bar = tqdm(range(steps), desc=f"train cagepinch {label}", unit="step", file=sys.stderr)
@@ -170,7 +172,11 @@ def train_member(exs, steps: int, batch: int, lr: float, seed: int, label: str) 
 
 
 def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, lr: float, seed: int,
-          members: int, threads: int, hold_out: tuple[int, ...] = (), height_ref: str = "table") -> dict:
+          members: int, threads: int, hold_out: tuple[int, ...] = (), height_ref: str = "table",
+          init: str | None = None, resume: bool = False) -> dict:
+    """Train the ensemble's members one after the other (each from `init`'s member of the same
+    index when given) and save it to `out`. Each finished member is kept in a checkpoint beside
+    `out`; `resume` goes on from the first unfinished one."""
     set_threads(threads)
     t0 = time.time()
     tr, va = split_held_out(load_split(data), load_split(val) if val else [], tuple(hold_out))
@@ -178,16 +184,37 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     tr_ex, va_ex = knot_examples(tr, height_ref, mm), knot_examples(va, height_ref, mm)
     if not tr_ex:
         raise FileNotFoundError(f"{data}: no knots with oracle points to train on")
-    nets = [train_member(tr_ex, steps, batch, lr, seed + 1000 * i, f"{i + 1}/{members}") for i in range(members)]
+    starts = [None] * members
+    if init:
+        given = cagepinch_model.load(Path(init))
+        if len(given.members) < members or given.height_ref != height_ref:
+            raise ValueError(f"--init {init}: {len(given.members)} member(s) on height reference {given.height_ref!r}; "
+                             f"this run wants {members} on {height_ref!r}")
+        starts = given.members[:members]
+    signature = {"data": data, "val": val, "steps": steps, "batch": batch, "lr": lr, "seed": seed, "members": members,
+                 "hold_out": list(hold_out), "height_ref": height_ref, "init": init}
+    ck = load_checkpoint(out, signature) if resume else None
+    nets = []
+    for sd in (ck or {}).get("members", []):
+        net = cagepinch_model.CagePinchFCN()
+        net.load_state_dict(sd)
+        nets.append(net.eval())
+    if nets:
+        print(f"train cagepinch: resumed with {len(nets)} of {members} member(s) done, from {checkpoint_path(out)}", file=sys.stderr)
+    for i in range(len(nets), members):
+        nets.append(train_member(tr_ex, steps, batch, lr, seed + 1000 * i, f"{i + 1}/{members}", starts[i]))
+        if i + 1 < members:
+            save_checkpoint(out, i + 1, signature=signature, members=[n.state_dict() for n in nets])
     ens = cagepinch_model.Ensemble(nets, cagepinch_model.PAPER_KAPPA, height_ref=height_ref, mm_per_px=mm)
     errs = errors_px(ens, va_ex) if va_ex else []
     kappa_cal = calibrate_kappa(errs, sample_mm_per_px(va[0]) if va else 2.55) if errs else cagepinch_model.PAPER_KAPPA
-    meta = {"train_knots": len(tr_ex), "val_knots": len(va_ex), "steps": steps, "batch": batch, "seed": seed,
+    meta = {"train_knots": len(tr_ex), "val_knots": len(va_ex), "steps": steps, "batch": batch, "seed": seed, "init": init,
             "members": members, "seconds": round(time.time() - t0), "kappa_paper": cagepinch_model.PAPER_KAPPA, "kappa_calibrated": kappa_cal,
             "val_cage_px_median": float(np.median([e[0] for e in errs])) if errs else None,
             "val_pinch_px_median": float(np.median([e[1] for e in errs])) if errs else None, "height_ref": height_ref,
             "mm_per_px": mm}
     cagepinch_model.save(nets, out, cagepinch_model.PAPER_KAPPA, meta, height_ref, mm)
+    checkpoint_path(out).unlink(missing_ok=True)
     print(json.dumps(meta, indent=2))
     return meta
 
@@ -195,8 +222,8 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
 def run(args: argparse.Namespace) -> int:
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.lr, args.seed, args.members, args.threads,
-              args.hold_out, args.height_ref)
-    except FileNotFoundError as e:
+              args.hold_out, args.height_ref, args.init, args.resume)
+    except (FileNotFoundError, ValueError) as e:
         print(f"sgtm train cagepinch: {e}", file=sys.stderr)
         return 2
     return 0

@@ -26,7 +26,8 @@ from services.vision.boxes import iou
 from services.detection.knotfilter import kept_knots
 from services.nets import HEIGHT_REFS, set_threads
 from services.nets.datasets import load_split, read_frame, sample_mm_per_px, working_scale_of
-from services.nets.training import cosine_with_warmup, split_held_out
+from services.nets.training import (CHECKPOINT_EVERY, checkpoint_path, cosine_with_warmup, load_checkpoint,
+                                    save_checkpoint, split_held_out)
 from services.nets.training import step as train_step
 
 MATCH_MM = 25.5  # an endpoint box is right when its centre is this close (10 px of the 2.55 mm frames it was set in)
@@ -300,7 +301,10 @@ def calibrate(model, val, kept: bool = False, cumulative_at: float | None = None
 def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
           threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), calibrate_on: str = "all",
           calibrate_kept: bool = False, add_stage: int = 0, add_blocks: tuple[int, ...] = (),
-          height_ref: str | None = None, cumulative_at: float | None = None, log=print) -> dict:
+          height_ref: str | None = None, cumulative_at: float | None = None, resume: bool = False, log=print) -> dict:
+    """Train (or, with `steps` 0 and `init`, calibrate again) and save the weights to `out`.
+    A checkpoint is kept beside `out` every CHECKPOINT_EVERY steps; `resume` goes on from it
+    (the same options give the same weights as an uninterrupted run)."""
     check_precision(cumulative_at)
     set_threads(threads)
     torch.manual_seed(seed)
@@ -321,8 +325,19 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     t0 = time.time()
     from tqdm import tqdm
 
-    bar = tqdm(range(steps), desc="train detection", unit="step", file=sys.stderr)
-    ema = None
+    signature = {"data": data, "val": val, "steps": steps, "batch": batch, "crop": crop, "lr": lr, "seed": seed,
+                 "init": init, "hold_out": list(hold_out), "add_stage": add_stage, "add_blocks": list(add_blocks),
+                 "height_ref": model.cfg.height_ref}
+    first, ema = 0, None
+    ck = load_checkpoint(out, signature) if resume and steps else None
+    if ck is not None:
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        sched.load_state_dict(ck["sched"])
+        rng.bit_generator.state = ck["rng"]
+        first, ema = ck["step"], ck["ema"]
+        log(f"train detection: resumed at step {first} of {steps} from {checkpoint_path(out)}")
+    bar = tqdm(range(first, steps), desc="train detection", unit="step", file=sys.stderr, initial=first, total=steps)
     for step in bar:
         idx = rng.integers(0, len(train_s), batch)
         b = make_batch([train_s[i] for i in idx], rng, (crop, crop), model.cfg.height_ref)
@@ -330,6 +345,9 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
         loss = batch_loss(model, b)
         ema = train_step(opt, sched, loss, ema)
         bar.set_postfix(loss=f"{ema:.3f}")
+        if (step + 1) % CHECKPOINT_EVERY == 0 and step + 1 < steps:
+            save_checkpoint(out, step + 1, signature=signature, model=model.state_dict(), opt=opt.state_dict(),
+                            sched=sched.state_dict(), rng=rng.bit_generator.state, ema=ema)
     model.eval()
     cal_s = val_s if calibrate_on == "all" else [s for s in val_s if s.get("after") != "rollout"]
     if not cal_s:
@@ -346,6 +364,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     elif init:  # trained on: keep how the weights it started from were made
         meta["init_meta"] = init_meta
     detection_model.save(model, calib, out, meta)
+    checkpoint_path(out).unlink(missing_ok=True)
     log(json.dumps(meta, indent=2))
     return meta
 
@@ -357,7 +376,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
               args.init, args.hold_out, args.calibrate_on, args.calibrate_kept, args.add_stage,
-              tuple(args.add_blocks), args.height_ref, args.cumulative_at)
+              tuple(args.add_blocks), args.height_ref, args.cumulative_at, args.resume)
     except (FileNotFoundError, ValueError) as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
 import torch
 
@@ -30,3 +32,35 @@ def step(opt: torch.optim.Optimizer, sched, loss: torch.Tensor, ema: float | Non
     opt.step()
     sched.step()
     return loss.item() if ema is None else 0.95 * ema + 0.05 * loss.item()
+
+
+CHECKPOINT_EVERY = 250  # training steps between checkpoints (a few minutes of CPU)
+
+
+def checkpoint_path(out) -> Path:
+    """Where a training run writing `out` keeps its checkpoint (removed when the run ends)."""
+    out = Path(out)
+    return out.with_name(out.name + ".resume")
+
+
+def save_checkpoint(out, step: int, **state) -> None:
+    """The run's state after `step` steps (models, optimiser, schedule, random streams), written
+    whole or not at all (a kill while writing leaves the previous checkpoint)."""
+    path = checkpoint_path(out)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"step": step, "torch_rng": torch.get_rng_state(), **state}, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(out, signature: dict) -> dict | None:
+    """The checkpoint of an interrupted run writing `out`, if its options (`signature`) are this
+    run's; None when there is none. A checkpoint of other options is refused, not mixed in."""
+    path = checkpoint_path(out)
+    if not path.exists():
+        return None
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    if ck.get("signature") != signature:
+        raise ValueError(f"{path}: a checkpoint of another training run (other options); remove it to start afresh")
+    torch.set_rng_state(ck["torch_rng"])
+    return ck

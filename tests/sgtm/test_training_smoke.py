@@ -163,3 +163,64 @@ def test_held_out_split_is_by_world_seed_and_takes_extra_seeds():
     assert len(tr) + len(va) == len(frames)
     tr, va = split_held_out(frames, [{"seed": 5}])  # a validation folder replaces the rule
     assert tr == frames and va == [{"seed": 5}]
+
+
+def test_datagen_resume_keeps_the_whole_seeds_and_makes_the_rest(tiny_data, tmp_path):
+    """An interrupted datagen (a line cut short, a seed half written) resumed gives the folder a
+    single run gives; other options are refused."""
+    import shutil
+
+    out = tmp_path / "d"
+    shutil.copytree(tiny_data, out)
+    whole = (tiny_data / "labels.jsonl").read_text().splitlines()
+    (out / "labels.jsonl").write_text("\n".join(whole[:3]) + "\n" + whole[3][:50])  # seed 9's second frame cut
+    (out / "options.json").write_text(json.dumps({"seed": 8, "states_per_seed": 1, "renders_per_state": 2, "camera": "phoxi",
+                                                  "width": None, "height": None, "decoys": 0.0, "during": None}))
+    args = ["--n", "4", "--seed", "8", "--out", str(out), "--states-per-seed", "1", "--renders-per-state", "2", "--resume"]
+    p = subprocess.run([PY, "-m", "sgtm", "datagen", *args], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert (out / "labels.jsonl").read_text().splitlines() == whole
+    assert json.loads((out / "annotations.json").read_text()) == json.loads((tiny_data / "annotations.json").read_text())
+    for s in map(json.loads, whole):
+        assert (out / s["image"]).read_bytes() == (tiny_data / s["image"]).read_bytes()
+    p = subprocess.run([PY, "-m", "sgtm", "datagen", *args[:-3], "--renders-per-state", "1", "--resume"], cwd=REPO,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "made with other options" in p.stderr
+
+
+def test_training_resumes_from_its_checkpoint_to_the_same_weights(tiny_data, tmp_path):
+    """Detection: a run stopped after its checkpoint and resumed ends with the weights of an
+    uninterrupted run; the checkpoint is gone when the run ends."""
+    import torch
+
+    from services.detection import train as detection_train
+    from services.nets import training
+
+    common = dict(data=str(tiny_data), val=None, steps=4, batch=2, crop=96, lr=1e-3, seed=3, threads=1, log=lambda *a: None)
+    straight = tmp_path / "straight.pt"
+    detection_train.train(out=straight, **common)
+    resumed = tmp_path / "resumed.pt"
+    every, training.CHECKPOINT_EVERY = training.CHECKPOINT_EVERY, 2
+    detection_train.CHECKPOINT_EVERY = 2
+    try:
+        real_step = detection_train.train_step
+
+        def stop_after_checkpoint(opt, sched, loss, ema):
+            if training.checkpoint_path(resumed).exists():
+                raise KeyboardInterrupt  # killed after step 2's checkpoint
+            return real_step(opt, sched, loss, ema)
+
+        detection_train.train_step = stop_after_checkpoint
+        with pytest.raises(KeyboardInterrupt):
+            detection_train.train(out=resumed, **common)
+        detection_train.train_step = real_step
+        assert training.checkpoint_path(resumed).exists() and not resumed.exists()
+        with pytest.raises(ValueError, match="another training run"):
+            detection_train.train(out=resumed, **(common | {"lr": 2e-3}), resume=True)
+        detection_train.train(out=resumed, **common, resume=True)
+    finally:
+        training.CHECKPOINT_EVERY = detection_train.CHECKPOINT_EVERY = every
+        detection_train.train_step = real_step
+    assert not training.checkpoint_path(resumed).exists()
+    a, b = (torch.load(p, map_location="cpu", weights_only=False)["state_dict"] for p in (straight, resumed))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
