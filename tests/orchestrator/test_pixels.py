@@ -12,18 +12,22 @@ from services.world.world import GRASP_TOLERANCE, World
 
 
 def test_grasp_targets_from_cable_pixels_reach_the_centre_line():
+    """The pixel-to-world math, on PhoXi frames given the camera's true pose (the pose a frame
+    carries is a calibration's, off by what the next test bounds)."""
     world = World()
-    cam = Camera(world, 640, 480)
+    cam = Camera(world)
     dist = []
     try:
         for seed in (1_000_000, 1_000_001):
             world.reset(seed % 3 + 1, seed)
-            f = cam.render(seed=seed)
-            frame = frame_message(0, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco")
+            f = cam.render(seed=seed, world_seed=seed)
+            true_pose = np.eye(4)
+            true_pose[:3, :3], true_pose[:3, 3] = cam.R, cam.pos
+            frame = frame_message(0, f.rgb, f.depth, f.intrinsics, true_pose, "mujoco")
             P = world.cable_points()
             uv = cam.project(P)
-            for i in np.random.default_rng(seed).integers(5, len(P) - 5, 40):
-                if not (0 <= uv[i, 0] < 640 and 0 <= uv[i, 1] < 480):
+            for i in np.random.default_rng(seed).integers(5, len(P) - 5, 60):
+                if not (0 <= uv[i, 0] < cam.width and 0 <= uv[i, 1] < cam.height):
                     continue
                 dist.append(world.nearest_cable_point(np.array(pixels.grasp_point(frame, uv[i])))[0])
     finally:
@@ -33,3 +37,22 @@ def test_grasp_targets_from_cable_pixels_reach_the_centre_line():
     # the top surface is one radius above the centre and the depth is noisy: aim at the centre
     assert np.median(dist) < 0.5 * GRASP_TOLERANCE
     assert np.mean(dist <= GRASP_TOLERANCE) >= 0.97
+
+
+def test_the_frame_carries_a_calibrated_pose_near_the_true_one():
+    """The PhoXi's frame carries the pose a hand-eye calibration gives: within 2 mm and 0.5 degree
+    of where the camera really is, never exactly it; the true pose varies by cell (world seed)."""
+    world = World()
+    cam = Camera(world)
+    try:
+        poses = []
+        for seed in (1_000_000, 1_000_001, 1_000_002):
+            f = cam.render(seed=1, world_seed=seed)
+            rep = np.asarray(f.world_from_camera)
+            d = np.linalg.norm(rep[:3, 3] - cam.pos)
+            ang = np.degrees(np.arccos(np.clip((np.trace(cam.R.T @ rep[:3, :3]) - 1) / 2, -1, 1)))
+            assert 0 < d <= 0.002 + 1e-9 and ang <= 0.5 + 1e-6 and (d > 0 or ang > 0)
+            poses.append(cam.pos.copy())
+        assert np.linalg.norm(poses[0] - poses[1]) > 1e-4  # each cell's camera stands elsewhere
+    finally:
+        cam.close()

@@ -15,7 +15,7 @@ from tests.conftest import PY, REPO
 
 KEYS = ("endpoint_precision", "endpoint_recall", "knot_precision", "knot_recall", "trace_certain_share",
         "trace_certain_correct", "endpoint_trace_certain_share", "endpoint_trace_correct", "cage_px_error",
-        "pinch_px_error", "cagepinch_certain_share", "cagepinch_untie_rate", "oracle_untie_rate", "latency_ms")
+        "pinch_px_error", "cagepinch_certain_share", "false_endpoints_on_robot", "false_knots_on_robot", "cagepinch_untie_rate", "oracle_untie_rate", "latency_ms")
 
 
 def test_eval_perception_smoke_and_states_are_a_pure_function_of_seed_and_index(tmp_path):
@@ -33,7 +33,7 @@ def test_eval_perception_smoke_and_states_are_a_pure_function_of_seed_and_index(
     assert d["counts"]["endpoints"] == sum(sum(s.truth.endpoints_visible) for s in kept)
     assert d["counts"]["knots"] == sum(len(s.truth.knot_list) for s in kept) >= 1
     # both states made again here, one after the other in one world, are the ones the workers made
-    eval_perception._scene_worker_init(640, 480)
+    eval_perception._scene_worker_init(None, None)  # the camera's own size, as the command's workers
     try:
         again = [eval_perception.make_scene((i, 1_000_000, 0.5)) for i in range(2)]
     finally:

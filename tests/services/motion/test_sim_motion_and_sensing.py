@@ -42,7 +42,9 @@ def test_reset_publishes_state_and_truth_then_sensing_renders_it(cell):
     assert truth.knots == 2 and state.tier == 2 and state.seed == 1_000_001
     f = bus.call("sensing", s.FrameRequest(id="", min_state_seq=r.state_seq), timeout=60)
     rgb, depth = f.rgb.numpy(), f.depth.numpy()
-    assert rgb.shape == (480, 640, 3) and depth.shape == (480, 640) and f.source == "mujoco"
+    from services.world import phoxi
+
+    assert rgb.shape == (phoxi.HEIGHT, phoxi.WIDTH, 3) and depth.shape == (phoxi.HEIGHT, phoxi.WIDTH) and f.source == "mujoco"
     # the cable is where the state says: bright pixels at its projected centre line
     K = f.intrinsics
     T = np.linalg.inv(np.asarray(f.camera_pose))
@@ -50,7 +52,9 @@ def test_reset_publishes_state_and_truth_then_sensing_renders_it(cell):
     c = P @ T[:3, :3].T + T[:3, 3]
     uv = np.stack([K.fx * c[:, 0] / c[:, 2] + K.cx, K.fy * c[:, 1] / c[:, 2] + K.cy], 1).round().astype(int)
     grey = rgb.mean(2)
-    on = [grey[v - 1:v + 2, u - 1:u + 2].max() for u, v in uv if 1 <= u < 639 and 1 <= v < 479]
+    # the frame's pose is the calibrated one, off the true one by up to ~9 mm at the table (~10 px)
+    r = 12
+    on = [grey[v - r:v + r + 1, u - r:u + r + 1].max() for u, v in uv if r <= u < K.width - r and r <= v < K.height - r]
     assert np.median(on) > np.median(grey) + 60
     # the same state renders the same frame
     f2 = bus.call("sensing", s.FrameRequest(id="", min_state_seq=r.state_seq), timeout=60)

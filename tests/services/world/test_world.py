@@ -286,31 +286,42 @@ def test_ground_truth_outside_workspace():
 
 
 def test_render_shows_the_cable(world, flat):
+    """The PhoXi's frame: the cable bright where its centre line projects (through the camera's
+    true pose), the foam dark, depth where there is some agreeing with the geometry, holes as
+    the real camera's; the same seeds render the same frame."""
+    from services.world import phoxi
     from services.world.camera import Camera
     world.set_state(flat)
     cam = Camera(world)
     try:
         f = cam.render(seed=3)
-        assert f.rgb.shape == (480, 640, 3) and f.rgb.dtype == np.uint8
-        assert f.depth.shape == (480, 640) and f.depth.dtype == np.float32
+        assert f.rgb.shape == (phoxi.HEIGHT, phoxi.WIDTH, 3) and f.rgb.dtype == np.uint8
+        assert f.depth.shape == (phoxi.HEIGHT, phoxi.WIDTH) and f.depth.dtype == np.float32
         grey = f.rgb.mean(axis=2)
+        H, W = grey.shape
+
+        def seen(points, cls):  # which points project inside the frame onto a pixel of this class, and where
+            uv = np.round(cam.project(points)).astype(int)
+            ok = (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+            ok[ok] = f.classes[uv[ok, 1], uv[ok, 0]] == cls
+            return ok, uv[ok]
+
         P = world.cable_points()
-        uv = np.round(cam.project(P)).astype(int)
-        on = grey[uv[:, 1], uv[:, 0]]
-        assert np.median(on) > 140, np.median(on)
-        for e in (0, -1):            # the plugs
-            u, v = np.round(cam.project(world.endpoints()[e])).astype(int)
-            assert grey[v - 1:v + 2, u - 1:u + 2].max() > 140
+        _, uv = seen(P, phoxi.CABLE)
+        assert len(uv) > 50
+        assert np.median(grey[uv[:, 1], uv[:, 0]]) > 140, np.median(grey[uv[:, 1], uv[:, 0]])
         # table points at least 4 cm from any strand are dark
         rng = np.random.default_rng(0)
         q = np.column_stack([rng.uniform(-0.45, 0.45, 400), rng.uniform(-0.33, 0.33, 400),
                              np.zeros(400)])
-        far = np.linalg.norm(q[:, None, :2] - P[None, :, :2], axis=2).min(1) > 0.04
-        uvq = np.round(cam.project(q[far])).astype(int)
-        assert np.median(grey[uvq[:, 1], uvq[:, 0]]) < 80
-        # depth agrees with the geometry at a table point
-        u, v = np.round(cam.project(q[far][0])).astype(int)
-        assert abs(f.depth[v, u] - cam.depth_of(q[far][0])[0]) < 0.01
+        far = q[np.linalg.norm(q[:, None, :2] - P[None, :, :2], axis=2).min(1) > 0.04]
+        ok, uvq = seen(far, phoxi.FOAM)
+        assert len(uvq) > 100 and np.median(grey[uvq[:, 1], uvq[:, 0]]) < 80
+        # depth agrees with the geometry on the table where there is depth (a few mm of scatter)
+        d, back = f.depth[uvq[:, 1], uvq[:, 0]], cam.depth_of(far[ok])
+        assert 0.2 < (d == 0).mean() < 0.7  # holes in the foam, as the real camera's
+        assert np.median(np.abs(d[d > 0] - back[d > 0])) < 0.005
+        assert (f.depth[f.classes == phoxi.ROBOT] == 0).all()  # the robot's shiny shapes return no depth
         # the same seed renders the same frame; another seed looks different
         assert np.array_equal(cam.render(seed=3).rgb, f.rgb)
         assert not np.array_equal(cam.render(seed=4).rgb, f.rgb)
