@@ -15,7 +15,7 @@ import numpy as np
 
 from schemas import messages as m
 from services.robot import reachable, reachable_any
-from services.vision.cable import cable_mask
+from services.vision.cable import MIN_DEPTH_SUPPORT, cable_mask, depth_support
 from services.vision.scale import table_mm_per_pixel
 
 
@@ -95,21 +95,6 @@ def within_reach(points: np.ndarray) -> np.ndarray:
     return reachable_any(p)
 
 
-MIN_DEPTH_SUPPORT = 0.15  # bright pixels around which less of the bright area has depth are not cable
-DEPTH_SUPPORT_MM = 15.0  # ... within this distance
-
-
-def depth_support(mask: np.ndarray, depth: np.ndarray, frame: m.CameraFrame) -> np.ndarray:
-    """Per pixel, the share of the bright pixels (`mask`) within DEPTH_SUPPORT_MM that have
-    depth. A structured-light camera returns depth on most of the matte cable (about two
-    thirds of its pixels) and none on the robot's shiny arms and grippers, which are as bright:
-    so bright areas without depth are the robot, whatever the pose of its arms."""
-    k = max(3, int(round(2 * DEPTH_SUPPORT_MM * px_per_mm(frame))) | 1)
-    f = mask.astype(np.float32)
-    has = cv2.boxFilter(f * (depth > 0), -1, (k, k), normalize=False)
-    return has / np.maximum(cv2.boxFilter(f, -1, (k, k), normalize=False), 1.0)
-
-
 def cable_world_points(frame: m.CameraFrame, stride: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (K x 2, u v) of the cable, every `stride`-th, and their world points (K x 3):
     bright pixels no higher above the table than a heap of cable, specks of noise left out."""
@@ -117,7 +102,7 @@ def cable_world_points(frame: m.CameraFrame, stride: int = 2) -> tuple[np.ndarra
     _, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     mask &= (stats[:, cv2.CC_STAT_AREA] >= MIN_CABLE_BLOB_PX)[lab]  # not specks of sensor noise
     d = frame.depth.numpy()
-    mask &= depth_support(mask, d, frame) >= MIN_DEPTH_SUPPORT  # not the robot's bright shapes
+    mask &= depth_support(mask, d, px_per_mm(frame)) >= MIN_DEPTH_SUPPORT  # not the robot's bright shapes
     vs, us = np.nonzero(mask[::stride, ::stride])
     us, vs = us * stride, vs * stride
     z = d[vs, us]

@@ -9,10 +9,12 @@ target is uncertain. Pixel lengths become metres through the frame's depth and f
 
 from __future__ import annotations
 
+import numpy as np
 
 from schemas import messages as m
 from services.bus import run_service
 from services.tracing.tracer import Tracer, TracerConfig
+from services.vision.cable import cable_mask_with_depth
 from services.vision.scale import metres_per_pixel, working
 
 
@@ -22,8 +24,9 @@ def trace(tracer: Tracer, req: m.TraceRequest) -> m.TraceResult:
     f = req.frame
     w = working(f.rgb.numpy(), f.depth.numpy(), f.intrinsics.fx)
     mpp = metres_per_pixel(w.depth, w.fx)
+    mask = cable_mask_with_depth(w.rgb, w.depth, 1.0 / (1000.0 * float(np.median(mpp))))  # not the robot
     out = tracer.trace(w.rgb, tuple(w.from_frame(req.start)), req.mode, [w.box_from_frame(b.box) for b in req.targets],
-                       mpp, [w.box_from_frame(b.box) for b in req.possible_knots])
+                       mpp, [w.box_from_frame(b.box) for b in req.possible_knots], mask)
     paths = [[(round(float(u), 2), round(float(v), 2)) for u, v in w.to_frame(p.pts)] for p in out.paths]
     return m.TraceResult(id=req.id, status=out.status, paths=paths, best=out.best if paths else -1,
                          end_box=tuple(round(float(x), 2) for x in w.box_to_frame(out.end_box)), target=out.target,

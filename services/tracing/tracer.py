@@ -51,7 +51,7 @@ class TracerConfig:
     max_length_m: float = 3.0  # no trace is longer than the cable
     max_steps: int = 600
     snap_mm: float = 12.6  # the start may lie this far from the cable
-    min_dead_end_steps: int = 4  # shorter dead ends (the plug's own tip) are not final paths
+    min_dead_end_mm: float = 50.0  # shorter dead ends (a plug's own tip: the PhoXi's show ~45 mm long) are not final paths
     turn_weight: float = 1.0
     center_weight: float = 0.6
 
@@ -109,12 +109,14 @@ class Tracer:
         targets: list[tuple[float, float, float, float]] = (),
         metres_per_px: float | np.ndarray = 0.002,
         possible_knots: list[tuple[float, float, float, float]] = (),
+        mask: np.ndarray | None = None,
     ) -> TraceOutput:
         """Trace from `start` (u, v). `metres_per_px` is a scalar or an H x W map (from depth).
-        `possible_knots` (knot mode): boxes the best path must not pass through to be certain."""
+        `possible_knots` (knot mode): boxes the best path must not pass through to be certain.
+        `mask`: the cable's pixels (default: by brightness alone, `cable_mask`)."""
         cfg = self.cfg
         h, w = rgb.shape[:2]
-        mask = cable_mask(rgb)
+        mask = cable_mask(rgb) if mask is None else mask
         # pixels per millimetre on the cable, from the frame's own depth
         if np.ndim(metres_per_px) == 0:
             mpp_cable = float(metres_per_px)
@@ -171,7 +173,7 @@ class Tracer:
                 if ok.any():
                     ok &= ~self._revisits(path, cand, dirs, step)
                 if not ok.any():
-                    if len(path.pts) - 1 >= cfg.min_dead_end_steps:
+                    if (len(path.pts) - 1) * step >= cfg.min_dead_end_mm * scale:
                         path.done = "dead-end"
                         finals.append(path)
                     continue

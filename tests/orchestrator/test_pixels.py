@@ -56,3 +56,26 @@ def test_the_frame_carries_a_calibrated_pose_near_the_true_one():
         assert np.linalg.norm(poses[0] - poses[1]) > 1e-4  # each cell's camera stands elsewhere
     finally:
         cam.close()
+
+
+def test_cable_pixels_leave_out_the_robot_and_keep_the_cable():
+    """The robot's arms and grippers are as bright as the cable at the bottom of the PhoXi's
+    frame but return no depth: none of them is taken for cable, almost all the cable is."""
+    from services.world import phoxi
+
+    world = World()
+    cam = Camera(world)
+    try:
+        for seed in (1_000_000, 1_000_002):
+            world.reset(seed % 3 + 1, seed)
+            f = cam.render(seed=seed, world_seed=seed)
+            frame = frame_message(0, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco")
+            px, _ = pixels.cable_world_points(frame, stride=1)
+            cls = f.classes[px[:, 1].astype(int), px[:, 0].astype(int)]
+            robot = f.classes == phoxi.ROBOT
+            assert robot.sum() > 5000  # the robot is in view
+            assert (cls == phoxi.ROBOT).sum() == 0
+            cable = np.isin(f.classes, (phoxi.CABLE, phoxi.PLUG)).sum()
+            assert np.isin(cls, (phoxi.CABLE, phoxi.PLUG)).sum() > 0.85 * cable
+    finally:
+        cam.close()
