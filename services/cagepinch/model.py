@@ -138,7 +138,9 @@ def save(members: list[CagePinchFCN], path: Path, kappa: float, meta: dict, heig
                 "members": [m.state_dict() for m in members], "meta": json.dumps(meta)}, path)
 
 
-def load(path: Path = WEIGHTS) -> Ensemble:
+def load(path: Path = WEIGHTS, trainable: bool = False) -> Ensemble:
+    """The ensemble as served (BatchNorm folded, channels-last), or with `trainable` as it
+    was trained, to be trained on (`sgtm train cagepinch --init`)."""
     if not path.exists():
         raise FileNotFoundError(f"{path}: no cage-pinch weights (train them with `sgtm train cagepinch`)")
     ck = torch.load(path, map_location="cpu", weights_only=False)
@@ -146,7 +148,7 @@ def load(path: Path = WEIGHTS) -> Ensemble:
     for sd in ck["members"]:
         m = CagePinchFCN(tuple(ck["widths"]), ck["dec_ch"])
         m.load_state_dict(sd)
-        members.append(for_inference(m))
+        members.append(m if trainable else for_inference(m))
     height_ref = ck.get("height_ref", "median")  # weights saved without it were trained so
     if height_ref not in HEIGHT_REFS:
         raise ValueError(f"{path}: unknown height reference {height_ref!r}")

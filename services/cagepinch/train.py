@@ -186,7 +186,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
         raise FileNotFoundError(f"{data}: no knots with oracle points to train on")
     starts = [None] * members
     if init:
-        given = cagepinch_model.load(Path(init))
+        given = cagepinch_model.load(Path(init), trainable=True)
         if len(given.members) < members or given.height_ref != height_ref:
             raise ValueError(f"--init {init}: {len(given.members)} member(s) on height reference {given.height_ref!r}; "
                              f"this run wants {members} on {height_ref!r}")

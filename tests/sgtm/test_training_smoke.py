@@ -100,6 +100,17 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     assert p.returncode == 0, p.stderr
     ens = cagepinch_model.load(cp)
     assert len(ens.members) == 2 and ens.kappa == cagepinch_model.PAPER_KAPPA
+    # trained on from those weights (as the served members cannot be: BatchNorm is folded)
+    cp2 = tmp_path / "cp2.pt"
+    p = subprocess.run([PY, "-m", "sgtm", "train", "cagepinch", "--data", str(tiny_data), "--steps", "1", "--batch", "2",
+                        "--members", "2", "--init", str(cp), "--out", str(cp2)], cwd=REPO, capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert cagepinch_model.load(cp2).meta["init"] == str(cp)
+    p = subprocess.run([PY, "-m", "sgtm", "train", "cagepinch", "--data", str(tiny_data), "--steps", "1", "--members", "3",
+                        "--init", str(cp), "--out", str(tmp_path / "no_cp.pt")], cwd=REPO, capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 2 and "2 member(s)" in p.stderr
     s = json.loads((tiny_data / "labels.jsonl").read_text().splitlines()[0])
     rgb, depth = read_frame(s | {"_root": str(tiny_data)})
     k = s["knots"][0]
