@@ -22,7 +22,7 @@ from schemas import messages as m
 from schemas.messages import AnyMessage
 
 SERVICES = ["motion", "sensing", "detection", "tracing", "cagepinch", "orchestrator"]
-TIER, SEED, STEPS = 1, 1_000_001, 2  # the first steps of this seed call every service
+TIER, SEED, STEPS = 1, 1_000_003, 2  # the first step of this seed calls every service (at the PhoXi camera)
 RERUN = Path(PY).parent / "rerun"  # the viewer's command line, installed with rerun-sdk
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from orchestrator import traced_topology
+from orchestrator import pixels, traced_topology
 from schemas import messages as m
 from services import topology
 from services.vision.scale import metres_per_pixel
@@ -168,10 +168,10 @@ def crossing_strands(deg: float) -> np.ndarray:
 
 
 def test_passes_that_meet_at_a_shallow_angle_make_an_ambiguous_crossing():
-    half = round(traced_topology.TANGENT_PX / traced_topology.STEP_PX)
+    half = round(traced_topology.TANGENT_MM / traced_topology.STEP_MM)  # as `read` takes it
     for deg in (20, 60):
         P = crossing_strands(deg)
-        q = traced_topology.resample(to_px(P), traced_topology.STEP_PX)
+        q = traced_topology.resample(to_px(P), traced_topology.STEP_MM * pixels.px_per_mm(drawn_frame(P)))
         cr = topology.crossings(np.column_stack([q, np.zeros(len(q))]))
         assert len(cr) == 1
         assert abs(traced_topology.crossing_angle_deg(q, cr.s_i[0], cr.s_j[0], half) - deg) < 2

@@ -13,7 +13,7 @@ import msgspec
 from replay.regress import cases, diff
 from tests.conftest import PY, REPO
 
-FIXTURE = REPO / "tests" / "fixtures" / "rollout_tier1_seed1000000.mcap"
+FIXTURE = REPO / "tests" / "fixtures" / "rollout_tier1_seed1000003.mcap"
 RERUN = Path(PY).parent / "rerun"
 
 
@@ -40,7 +40,7 @@ def test_replay_regress_of_the_fixture_shows_no_difference():
                          capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stdout + out.stderr[-3000:]
     d = json.loads(out.stdout)
-    assert d["differences"] == 0 and d["requests"] >= 4, d
+    assert d["differences"] == 0 and d["requests"] >= 3 and set(d["per_service"]) == {"detection", "tracing", "cagepinch"}, d
 
 
 def test_rerun_view_of_the_fixture_verifies(tmp_path):

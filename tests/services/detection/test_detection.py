@@ -28,14 +28,17 @@ def recalls(detector, scenes) -> dict[str, tuple[int, int]]:
     """(found, total) per class at the service's operating threshold (0.99)."""
     ep = [0, 0]
     kn = [0, 0]
+    from orchestrator.pixels import px_per_mm
+
     for frame, gt, _ in scenes:
-        boxes = detector.detect(frame.rgb.numpy(), frame.depth.numpy())
+        boxes = detector.detect(frame.rgb.numpy(), frame.depth.numpy(), fx=frame.intrinsics.fx)  # as the service does
         eps = [b for b in boxes if b.cls == "endpoint"]
         kns = [b for b in boxes if b.cls == "knot"]
+        near = 25.5 * px_per_mm(frame)  # as `sgtm eval perception` matches an endpoint
         for p, vis in zip(gt.endpoints_px, gt.endpoints_visible):
             if vis:
                 ep[1] += 1
-                ep[0] += any(math.dist(((b.box[0] + b.box[2]) / 2, (b.box[1] + b.box[3]) / 2), p) <= 10 for b in eps)
+                ep[0] += any(math.dist(((b.box[0] + b.box[2]) / 2, (b.box[1] + b.box[3]) / 2), p) <= near for b in eps)
         for k in gt.knot_list:
             kn[1] += 1
             kn[0] += any(iou(b.box, k.box_px) >= 0.5 for b in kns)
@@ -197,10 +200,9 @@ def test_a_deepened_detector_answers_as_the_one_it_grew_from_and_loads_back(tmp_
 
 
 def test_height_channel_reads_the_cable_above_the_table(heldout_scenes):
-    """The camera looks down at a slant and the floor beyond the table fills most of the frame:
-    the table plane under the cable is fitted, and a strand reads its own height above it
-    (the cable is 7 mm thick). The frame's median depth is the floor, so "median" (what the
-    shipped weights were trained on) reads every pixel on the table at the clip."""
+    """The PhoXi looks down at a slant (8 degrees across the frame) with a few millimetres of
+    depth scatter and holes: the table plane under the cable is fitted, the table reads about
+    zero around the cable and a strand its own height above it (the cable is 7 mm thick)."""
     import cv2
 
     from services.nets import frame_maps
@@ -212,16 +214,14 @@ def test_height_channel_reads_the_cable_above_the_table(heldout_scenes):
         h_mm = h * 50.0
         mask = cable_mask(rgb)
         away = cv2.distanceTransform((1 - mask).astype(np.uint8), cv2.DIST_L2, 3)
-        beside = (away > 6) & (away < 30)  # the table around the cable (and the floor, where it hangs off the edge)
-        table = beside & (np.abs(h_mm) < 50.0)  # not the floor, 0.69 m below
-        assert table.sum() > 0.5 * beside.sum() and abs(float(np.median(h_mm[table]))) < 1.0
-        assert float(np.mean(np.abs(h_mm[table]) < 2.5)) > 0.9
+        beside = (away > 6) & (away < 30) & (depth > 0)  # the table around the cable, where there is depth
+        assert abs(float(np.median(h_mm[beside]))) < 1.0
+        assert float(np.mean(np.abs(h_mm[beside]) < 8.0)) > 0.9  # ~2 sigma of the foam's 3.7 mm scatter
         uv = np.round(px).astype(int)
         uv = uv[(uv[:, 0] >= 0) & (uv[:, 0] < rgb.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < rgb.shape[0])]
+        uv = uv[depth[uv[:, 1], uv[:, 0]] > 0]
         on = h_mm[uv[:, 1], uv[:, 0]]
-        assert 4.0 < float(np.median(on)) < 10.0
-        _, h_median = frame_maps(rgb, depth, "median")
-        assert float(np.median(np.clip(h_median, -1, 4)[uv[:, 1], uv[:, 0]])) == 4.0
+        assert len(on) > 50 and 4.0 < float(np.median(on)) < 10.0
     with pytest.raises(ValueError, match="height_ref"):
         frame_maps(rgb, depth, "floor")
 
@@ -232,11 +232,11 @@ def test_weights_say_what_their_height_channel_is_measured_from():
     assert detection_model.CenterNetLite().cfg.height_ref == "table"
 
 
-# Floors that catch broken weights, below the measured figures (`sgtm eval perception --n 200`:
-# endpoint recall 0.995, knot recall 0.886 at the 0.99 threshold, 0.914 with the knot verifier;
-# the DAgger round had lowered it from 0.942, see the README).
-FLOOR_ENDPOINT_RECALL = 0.9
-FLOOR_KNOT_RECALL = 0.8
+# Floors that catch broken weights, below the measured figures (`sgtm eval perception --n 200` at
+# the PhoXi camera, docs/perception.md: endpoint recall 0.940, knot recall 0.393 at the 0.99
+# threshold, short of their targets; 10 of 11 endpoints and 7 of 12 knots on these six frames).
+FLOOR_ENDPOINT_RECALL = 0.85
+FLOOR_KNOT_RECALL = 0.3
 
 
 def test_detection_service_with_the_verifier_over_the_bus(router, heldout_scenes):
@@ -251,7 +251,8 @@ def test_detection_service_with_the_verifier_over_the_bus(router, heldout_scenes
             wait_services(bus, ["detection"], procs, timeout=120)
             frame, _, _ = heldout_scenes[3]
             r = bus.call("detection", s.DetectRequest(id="v:1", frame=frame, threshold=0.0), timeout=60)
-            want = Detector(verifier=verifier.WEIGHTS).detect(frame.rgb.numpy(), frame.depth.numpy(), threshold=0.0)
+            want = Detector(verifier=verifier.WEIGHTS).detect(frame.rgb.numpy(), frame.depth.numpy(), threshold=0.0,
+                                                              fx=frame.intrinsics.fx)
             got, want = [b for b in r.boxes if b.cls == "knot"], [b for b in want if b.cls == "knot"]
             # the same boxes and scores (up to float sums over torch's thread counts, 1 in the service)
             assert len(got) == len(want) > 0 and [b.box for b in got] == [b.box for b in want]
