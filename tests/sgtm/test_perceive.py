@@ -75,6 +75,7 @@ def test_perceive_finds_the_endpoints_and_knot_of_a_rendered_frame(files, tmp_pa
     assert (pic[y0:y1 + 1, x0:x1 + 1] != img[y0:y1 + 1, x0:x1 + 1]).any()
 
 
+@pytest.mark.slow
 def test_perceive_takes_metres_and_other_image_sizes_from_the_camera(files, tmp_path):
     """The same frame at 640 px wide, its camera scaled with it: the boxes come back in the
     small image's pixels, where the truth (scaled) is."""

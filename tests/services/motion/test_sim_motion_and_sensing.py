@@ -53,8 +53,8 @@ def test_reset_publishes_state_and_truth_then_sensing_renders_it(cell):
     uv = np.stack([K.fx * c[:, 0] / c[:, 2] + K.cx, K.fy * c[:, 1] / c[:, 2] + K.cy], 1).round().astype(int)
     grey = rgb.mean(2)
     # the frame's pose is the calibrated one, off the true one by up to ~9 mm at the table (~10 px)
-    r = 12
-    on = [grey[v - r:v + r + 1, u - r:u + r + 1].max() for u, v in uv if r <= u < K.width - r and r <= v < K.height - r]
+    w = 12
+    on = [grey[v - w:v + w + 1, u - w:u + w + 1].max() for u, v in uv if w <= u < K.width - w and w <= v < K.height - w]
     assert np.median(on) > np.median(grey) + 60
     # the same state renders the same frame
     f2 = bus.call("sensing", s.FrameRequest(id="", min_state_seq=r.state_seq), timeout=60)
