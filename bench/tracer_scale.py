@@ -26,9 +26,8 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from sgtm.datagen import ENDPOINT_BOX_MM  # noqa: E402  (the endpoint boxes the detector learns)
 from sgtm.seeds import EVAL_SEED_START  # noqa: E402
-
-ENDPOINT_BOX_MM = 51.0  # the endpoint boxes the detector draws (sgtm/datagen.py)
 
 
 def _inside(uv, box, pad: float = 1.0) -> bool:
