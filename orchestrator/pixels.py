@@ -41,11 +41,11 @@ def to_pixel(frame: m.CameraFrame, xyz) -> tuple[float, float]:
 
 def px_per_mm(frame: m.CameraFrame) -> float:
     """The frame's pixels per millimetre at the table (from its own depth and focal length)."""
-    return 1.0 / table_mm_per_pixel(frame.depth.numpy(), frame.intrinsics.fx)
+    return 1.0 / table_mm_per_pixel(frame.depth_m(), frame.intrinsics.fx)
 
 
 def table_depth(frame: m.CameraFrame) -> float:
-    d = frame.depth.numpy()
+    d = frame.depth_m()
     return float(np.median(d[d > 0])) if (d > 0).any() else 1.0
 
 
@@ -53,7 +53,7 @@ def deproject(frame: m.CameraFrame, uv) -> np.ndarray:
     """One pixel to a world point on the cable's top: the median of the five nearest depths
     in a 5x5 patch (the cable, not the table beside it; the nearest alone sits millimetres
     high, biased by the depth noise), the table's depth where the patch has none."""
-    d = frame.depth.numpy()
+    d = frame.depth_m()
     u, v = int(round(float(uv[0]))), int(round(float(uv[1])))
     patch = d[max(0, v - 2): v + 3, max(0, u - 2): u + 3]
     valid = np.sort(patch[patch > 0])
@@ -101,7 +101,7 @@ def cable_world_points(frame: m.CameraFrame, stride: int = 2) -> tuple[np.ndarra
     mask = cable_mask(frame.rgb.numpy()).astype(bool)
     _, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     mask &= (stats[:, cv2.CC_STAT_AREA] >= MIN_CABLE_BLOB_PX)[lab]  # not specks of sensor noise
-    d = frame.depth.numpy()
+    d = frame.depth_m()
     mask &= depth_support(mask, d, px_per_mm(frame)) >= MIN_DEPTH_SUPPORT  # not the robot's bright shapes
     vs, us = np.nonzero(mask[::stride, ::stride])
     us, vs = us * stride, vs * stride
@@ -118,7 +118,7 @@ OFF_TABLE_DROP_M = 0.05  # a pixel whose world point lies this far below the tab
 def off_table(frame: m.CameraFrame) -> np.ndarray:
     """Pixels (h x w) whose depth puts them well below the table top: the floor beyond the
     table's edge, or cable hanging over it."""
-    d = frame.depth.numpy().astype(float)
+    d = frame.depth_m().astype(float)
     vs, us = np.mgrid[0: d.shape[0], 0: d.shape[1]]
     z = to_world(frame, us.astype(float), vs.astype(float), d)[..., 2]
     return (d > 0) & (z < -OFF_TABLE_DROP_M)

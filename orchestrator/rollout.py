@@ -25,6 +25,7 @@ from orchestrator.policy import Policy
 from schemas import codec
 from schemas import messages as m
 from services.bus import Bus, BusError, BusTimeout, MissingServices, RemoteError, ServiceGone, provenance
+from services.bus.frames import UNRESOLVED
 
 log = logging.getLogger("sgtm.orchestrator")
 
@@ -52,6 +53,7 @@ class BusCell:
         self.robot_time_s = 0.0
         self.state_seq = 0
         self.calls: Counter = Counter()
+        self.frame_refs = True  # perception requests refer to sensing's frames (False: carry them)
 
     def call(self, service: str, request: m.Message):
         # one id and stamp for every retry: the service answers a repeat without acting again
@@ -83,15 +85,29 @@ class BusCell:
         return self.call("sensing", m.FrameRequest(id="", min_state_seq=self.state_seq))
 
     def detect(self, frame: m.CameraFrame, threshold: float | None = None) -> m.DetectResult:
-        return self.call("detection", m.DetectRequest(id="", frame=frame, threshold=threshold))
+        return self._perceive("detection", frame, lambda f: m.DetectRequest(id="", frame=f, threshold=threshold))
 
     def trace(self, frame, start, mode, targets, possible_knots=()) -> m.TraceResult:
-        return self.call("tracing", m.TraceRequest(id="", frame=frame, start=tuple(map(float, start)), mode=mode,
-                                                   targets=list(targets), possible_knots=list(possible_knots)))
+        return self._perceive("tracing", frame, lambda f: m.TraceRequest(
+            id="", frame=f, start=tuple(map(float, start)), mode=mode, targets=list(targets),
+            possible_knots=list(possible_knots)))
 
     def cagepinch(self, frame, box, tail, members: int) -> m.CagePinchResult:
-        return self.call("cagepinch", m.CagePinchRequest(id="", frame=frame, crop_box=tuple(box), trace_tail=list(tail),
-                                                         want_heatmaps=True, members=members))
+        return self._perceive("cagepinch", frame, lambda f: m.CagePinchRequest(
+            id="", frame=f, crop_box=tuple(box), trace_tail=list(tail), want_heatmaps=True, members=members))
+
+    def _perceive(self, service: str, frame: m.CameraFrame, request: Callable[[m.FrameOrRef], m.Message]):
+        """A perception call with the frame by reference (sensing's reply carried it, and the
+        recording holds it, once); inline when the frame has no digest or the service never saw
+        it (one restarted since the frame was taken)."""
+        if self.frame_refs and frame.digest:
+            try:
+                return self.call(service, request(frame.ref()))
+            except SystemFailure as e:
+                if UNRESOLVED not in str(e):
+                    raise
+                log.warning("%s; sending the frame inline", e)
+        return self.call(service, request(frame))
 
     def move(self, command: m.Message) -> m.PrimitiveResult:
         r = self.call("motion", command)
@@ -185,13 +201,15 @@ def failure_mode(state: str, done: bool, untangled: bool | None, in_time: bool, 
     return "A"
 
 
-def run_rollout(bus: Bus, req: m.RunRollout, publish: bool = True, retries: int = 2, revive_s: float = 20.0) -> m.RolloutReport:
+def run_rollout(bus: Bus, req: m.RunRollout, publish: bool = True, retries: int = 2, revive_s: float = 20.0,
+                inline_frames: bool = False) -> m.RolloutReport:
     policy_config(req.policy, req.settings)  # an unknown policy or setting: refused before the reset
     wall0 = time.perf_counter()
     truth = TruthTracker(bus)
     knots: list[tuple[float, int]] = []
     cell = BusCell(bus, req.perception_charge_s, retries=retries, revive_s=revive_s,
                    on_decision=(lambda d: bus.publish("orchestrator", "decision", d)) if publish else None)
+    cell.frame_refs = not inline_frames
 
     def status(state: str, step: int, detail: str = "") -> None:
         if publish:

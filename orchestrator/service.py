@@ -11,6 +11,7 @@ once with an ErrorReply of kind "busy" naming the running rollout; it is never q
 
 from __future__ import annotations
 
+import os
 import threading
 
 from schemas import codec
@@ -25,6 +26,10 @@ def add_args(p) -> None:
     p.add_argument("--retries", type=int, default=2, help="tries after the first of a call that gets no answer (default 2)")
     p.add_argument("--revive-s", type=float, default=20.0,
                    help="seconds to wait for a service that is gone to come back before a retry (default 20)")
+    p.add_argument("--inline-frames", action="store_true", default=os.environ.get("SGTM_INLINE_FRAMES") == "1",
+                   help="perception requests carry the camera frame instead of referring to sensing's reply "
+                        "(each step then sends and records the frame up to five times; bench/recording_size.py; "
+                        "default: $SGTM_INLINE_FRAMES=1)")
 
 
 def busy_reason(cell: str, running: m.RunRollout) -> str:
@@ -42,8 +47,8 @@ class RolloutServer:
     15-minute rollout.
     """
 
-    def __init__(self, bus, retries: int, revive_s: float):
-        self.bus, self.retries, self.revive_s = bus, retries, revive_s
+    def __init__(self, bus, retries: int, revive_s: float, inline_frames: bool = False):
+        self.bus, self.retries, self.revive_s, self.inline_frames = bus, retries, revive_s, inline_frames
         self.lock = threading.Lock()
         self.running: m.RunRollout | None = None
         self.info = provenance.process_info()
@@ -76,7 +81,7 @@ class RolloutServer:
                 return m.ErrorReply(id=req.id, service="orchestrator", reason=busy_reason(self.bus.cell, self.running),
                                     kind="busy")
         try:
-            return run_rollout(self.bus, req, retries=self.retries, revive_s=self.revive_s)
+            return run_rollout(self.bus, req, retries=self.retries, revive_s=self.revive_s, inline_frames=self.inline_frames)
         finally:
             with self.lock:
                 if self.running is not None and self.running.id == req.id:
@@ -84,7 +89,7 @@ class RolloutServer:
 
 
 def make_handler(args, bus) -> RolloutServer:
-    return RolloutServer(bus, args.retries, args.revive_s)
+    return RolloutServer(bus, args.retries, args.revive_s, args.inline_frames)
 
 
 def main(argv: list[str] | None = None) -> int:

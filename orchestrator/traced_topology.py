@@ -103,7 +103,7 @@ def _pass_height(frame, q: np.ndarray, L: np.ndarray, s: float, mask: np.ndarray
     if not on.any():
         return float("nan")
     u, v = u[on], v[on]
-    d = frame.depth.numpy()[v, u].astype(np.float64)
+    d = frame.depth_m()[v, u].astype(np.float64)
     return float(np.median(pixels.to_world(frame, u.astype(float), v.astype(float), d)[:, 2]))
 
 
@@ -123,7 +123,7 @@ def whole_cable_path(frame, paths, target_box, cable_length_m: float) -> list | 
     """Of a trace's final paths, the one that ends in `target_box` (the other endpoint's)
     with a length nearest the cable's, if within LENGTH_TOLERANCE of it; else None."""
     x0, y0, x1, y1 = target_box
-    mpp = metres_per_pixel(frame.depth.numpy(), frame.intrinsics.fx)
+    mpp = metres_per_pixel(frame.depth_m(), frame.intrinsics.fx)
     best, best_err = None, LENGTH_TOLERANCE * cable_length_m
     for p in paths:
         if len(p) < 2 or not (x0 - 1 <= p[-1][0] <= x1 + 1 and y0 - 1 <= p[-1][1] <= y1 + 1):

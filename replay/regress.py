@@ -19,6 +19,7 @@ import numpy as np
 
 from replay.reader import Recording, warn_if_cut
 from schemas import Array, codec, keys, to_plain
+from schemas import messages as m
 from schemas.messages import AnyMessage
 
 PERCEPTION = ("detection", "tracing", "cagepinch")
@@ -41,16 +42,26 @@ class Regression:
 
 
 def cases(path: str, services=PERCEPTION) -> list[Case]:
-    """Every perception request of the recording, with the reply recorded for it."""
+    """Every perception request of the recording, with the reply recorded for it. A request
+    that refers to a frame gets the frame inline, from sensing's recorded reply (the services
+    regress starts saw none of them on their bus)."""
     rec = Recording(path)
     warn_if_cut(rec)
     out: list[Case] = []
     by_id: dict[tuple[str, str, str], Case] = {}
+    frames: dict[tuple[str, int, str], m.CameraFrame] = {}
     for r in rec:
         p = keys.parse(r.key)
+        if p is not None and p[1:] == ("sensing", "rep") and codec.peek(r.data).type == "CameraFrame/1":
+            f = codec.decode(r.data, m.CameraFrame)
+            frames[(p[0], f.seq, f.digest)] = f
+            continue
         if p is None or p[1] not in services or p[2] not in ("req", "rep"):
             continue
         msg = codec.decode(r.data, AnyMessage)
+        if isinstance(getattr(msg, "frame", None), m.FrameRef):
+            inline = frames.get((p[0], msg.frame.seq, msg.frame.digest))
+            msg = msgspec.structs.replace(msg, frame=inline) if inline is not None else msg
         k = (p[0], p[1], getattr(msg, "id", ""))
         if p[2] == "req":
             if type(msg).__name__ == "Ping":

@@ -64,7 +64,8 @@ GRAPH: dict[str, Node] = {
     "motion": Node(publishes=("motion/rep", "motion/state", "motion/truth", "motion/stopped"),
                    subscribes=("motion/req", "motion/stop")),
     "sensing": Node(publishes=("sensing/rep",), subscribes=("sensing/req", "motion/state")),
-    **{s: Node(publishes=(f"{s}/rep",), subscribes=(f"{s}/req",)) for s in ("detection", "tracing", "cagepinch")},
+    # perception services keep the frames sensing replies, to resolve requests' FrameRefs
+    **{s: Node(publishes=(f"{s}/rep",), subscribes=(f"{s}/req", "sensing/rep")) for s in ("detection", "tracing", "cagepinch")},
     "orchestrator": Node(
         publishes=("orchestrator/rep", "orchestrator/decision", "orchestrator/status", "motion/req",
                    *(f"{s}/req" for s in _PERCEPTION)),

@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import Literal, Optional, Union
 
 import msgspec
+import numpy as np
 
 from schemas.codec import Array
 
@@ -71,15 +72,43 @@ class FrameRequest(Message, kw_only=True, tag="FrameRequest/1"):
 
 
 class CameraFrame(Message, kw_only=True, tag="CameraFrame/1"):
-    """One RGB-D frame. depth is metres along the optical axis, 0 where unknown."""
+    """One RGB-D frame. Depth is along the optical axis, 0 where unknown: float32 metres, or
+    uint16 counts of `depth_unit` metres (a sensor's whole millimetres travel as 2 bytes a
+    pixel, not 4); `depth_m()` gives metres either way."""
 
     id: str = ""  # the FrameRequest it answers, "" for a streamed frame
     seq: int
     rgb: Array  # H x W x 3 uint8
-    depth: Array  # H x W float32
+    depth: Array  # H x W float32 metres, or uint16 counts of depth_unit
     intrinsics: Intrinsics
     camera_pose: list[list[float]]  # 4 x 4 world_from_camera (camera: x right, y down, z forward)
     source: str = ""  # "mujoco", "files:<path>", a camera serial
+    depth_unit: float = 0.0  # metres per count of a uint16 depth; 0 with float32 metres
+    digest: str = ""  # the frame's content hash (services/sensing/frames.py), "" when not computed
+
+    def depth_m(self) -> "np.ndarray":
+        """The depth in metres, float32 (a read-only view when it travels as metres)."""
+        d = self.depth.numpy()
+        return d if self.depth_unit == 0.0 else (d.astype(np.float64) * self.depth_unit).astype(np.float32)
+
+    def ref(self) -> "FrameRef":
+        """This frame by reference (it must carry its digest)."""
+        if not self.digest:
+            raise ValueError(f"frame {self.seq} has no digest: send it inline")
+        return FrameRef(seq=self.seq, digest=self.digest)
+
+
+class FrameRef(Message, kw_only=True, tag="FrameRef/1"):
+    """A camera frame by reference: its sensing sequence number and content digest. Perception
+    services resolve it from the frames sensing replied on the bus (services/bus/frames.py), so
+    a frame travels, and is recorded, once however many requests use it."""
+
+    seq: int
+    digest: str
+
+
+# a perception request's frame: by reference (the orchestrator's) or inline (tools, old recordings)
+FrameOrRef = Union[CameraFrame, FrameRef]
 
 
 # --- detection ------------------------------------------------------------------------------
@@ -93,7 +122,7 @@ class Box(msgspec.Struct, forbid_unknown_fields=True):
 
 class DetectRequest(Message, kw_only=True, tag="DetectRequest/1"):
     id: str
-    frame: CameraFrame
+    frame: FrameOrRef
     threshold: Optional[float] = None  # None: the service's operating threshold
 
 
@@ -114,7 +143,7 @@ TraceStatus = Literal["TRACE_CERTAIN", "TRACE_UNCERTAIN", "TRACE_OFF_CABLE"]
 
 class TraceRequest(Message, kw_only=True, tag="TraceRequest/1"):
     id: str
-    frame: CameraFrame
+    frame: FrameOrRef
     start: Pixel
     mode: Literal["knot", "endpoint", "cable"]
     targets: list[Box] = []  # knot and cable mode: stop on entering one of these
@@ -139,7 +168,7 @@ NetworkStatus = Literal["NETWORK_CERTAIN", "NETWORK_UNCERTAIN"]
 
 class CagePinchRequest(Message, kw_only=True, tag="CagePinchRequest/1"):
     id: str
-    frame: CameraFrame
+    frame: FrameOrRef
     crop_box: BoxXYXY  # the knot's box, pixels
     trace_tail: list[Pixel]  # the trace's last points, entering the knot
     want_heatmaps: bool = False
@@ -459,6 +488,7 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     Pong,
     FrameRequest,
     CameraFrame,
+    FrameRef,
     DetectRequest,
     DetectResult,
     TraceRequest,

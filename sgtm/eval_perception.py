@@ -239,7 +239,17 @@ def _world():
     return _W
 
 
-def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Results:
+def published(bus, frame: m.CameraFrame) -> m.FrameRef:
+    """The frame published on sensing/rep, as the sensing service replies it in a rollout, and
+    the reference the requests then carry."""
+    from services.sensing.frames import with_digest
+
+    f = frame if frame.digest else with_digest(frame)
+    bus.publish("sensing", "rep", f)
+    return f.ref()
+
+
+def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1, inline: bool = False) -> Results:
     from tqdm import tqdm
 
     from orchestrator.pixels import grasp_point, px_per_mm  # the grasp targets exactly as the policy makes them
@@ -248,9 +258,11 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
     res = Results()
     untie_jobs = []
     for sc in tqdm(scenes, desc="perception", unit="frame", file=sys.stderr):
+        # the requests refer to the frame, as the orchestrator's do (inline: carry it)
+        frame = sc.frame if inline else published(bus, sc.frame)
         t_step, not_step = time.perf_counter(), 0.0
         t = time.perf_counter()
-        det = bus.call("detection", m.DetectRequest(id="", frame=sc.frame), timeout=60)
+        det = bus.call("detection", m.DetectRequest(id="", frame=frame), timeout=60)
         res.latency["detection"].append((time.perf_counter() - t) * 1e3)
         px_mm = px_per_mm(sc.frame)
         got_e, got_k = match_detections(det.boxes, sc, px_mm, res)
@@ -259,7 +271,7 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
         for e, eb in got_e.items():
             # endpoint-grasp trace: ends on the cable about 5 cm down from the end
             t = time.perf_counter()
-            tr = bus.call("tracing", m.TraceRequest(id="", frame=sc.frame, start=centre(eb.box), mode="endpoint"), timeout=60)
+            tr = bus.call("tracing", m.TraceRequest(id="", frame=frame, start=centre(eb.box), mode="endpoint"), timeout=60)
             res.latency["tracing"].append((time.perf_counter() - t) * 1e3)
             not_step += time.perf_counter() - t  # a Reidemeister grasp's trace, not part of the knot step
             if tr.status != "TRACE_OFF_CABLE":
@@ -271,7 +283,7 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
             if not knots:
                 continue
             t = time.perf_counter()
-            tr = bus.call("tracing", m.TraceRequest(id="", frame=sc.frame, start=centre(eb.box), mode="knot", targets=knots,
+            tr = bus.call("tracing", m.TraceRequest(id="", frame=frame, start=centre(eb.box), mode="knot", targets=knots,
                                                      possible_knots=det.possible_knots), timeout=60)
             res.latency["tracing"].append((time.perf_counter() - t) * 1e3)
             want = first_knot_from(sc, e)
@@ -284,7 +296,7 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1) -> Res
                 continue
             tail = tr.paths[tr.best][-12:]
             t = time.perf_counter()
-            cp = bus.call("cagepinch", m.CagePinchRequest(id="", frame=sc.frame, crop_box=hit.box, trace_tail=tail), timeout=60)
+            cp = bus.call("cagepinch", m.CagePinchRequest(id="", frame=frame, crop_box=hit.box, trace_tail=tail), timeout=60)
             res.latency["cagepinch"].append((time.perf_counter() - t) * 1e3)
             if not step_done:
                 res.latency["step"].append((time.perf_counter() - t_step - not_step) * 1e3)
@@ -428,6 +440,8 @@ def add_parser(sub) -> None:
                    "a pure function of seed and index, so the states do not depend on it)")
     q.add_argument("--width", type=int, default=None, help="frame width (default: the camera's own)")
     q.add_argument("--height", type=int, default=None, help="frame height (default: the camera's own)")
+    q.add_argument("--inline-frames", action="store_true",
+                   help="perception requests carry the frame instead of referring to it (the latency of tools and old recordings)")
 
 
 def run(args) -> int:
@@ -452,7 +466,7 @@ def run(args) -> int:
         procs = start_services(endpoint, "eval", extra)
         with Bus(endpoint, cell="eval", name="eval", connect_timeout=30) as bus:
             bus.wait_for(["detection", "tracing", "cagepinch"], timeout=120)
-            d = summary(evaluate(scenes, bus, args.untie))
+            d = summary(evaluate(scenes, bus, args.untie, inline=args.inline_frames))
     except KeyboardInterrupt:
         print("sgtm eval perception: interrupted; the services it started are stopped", file=sys.stderr)
         return 130

@@ -72,15 +72,18 @@ def png(path: str) -> None:
         fwd, back = e.get((a, b), []), e.get((b, a), [])
         (x0, y0), (x1, y1) = _AT[a], _AT[b]
         style = "<|-|>" if fwd and back else ("-|>" if fwd else "<|-")
-        ax.add_patch(FancyArrowPatch((x0, y0), (x1, y1), arrowstyle=style, mutation_scale=14, shrinkA=30, shrinkB=30,
-                                     color="#34495e", lw=1.0))
+        # two boxes of one column with others between them: an arc out to the right, past them
+        bend = 0.25 * abs(y0 - y1) if x0 == x1 and abs(y0 - y1) > 1.3 else 0.0
+        ax.add_patch(FancyArrowPatch((x0, y0), (x1, y1), arrowstyle=style, mutation_scale=14, shrinkA=30 if not bend else 12,
+                                     shrinkB=30 if not bend else 12, color="#34495e", lw=1.0,
+                                     connectionstyle=f"arc3,rad={-0.5 if bend else 0.0}"))
         label = "\n".join(([f"{', '.join(fwd)} \u2192"] if fwd else []) + ([f"\u2190 {', '.join(back)}"] if back else []))
-        t = 0.5 if a == "client" or b == "sensing" else 0.58
-        ax.text(x0 + t * (x1 - x0), y0 + t * (y1 - y0), label, fontsize=7.5, ha="center", va="center", color="#1a5276",
+        t = 0.5 if a == "client" or b == "sensing" or bend else 0.58
+        ax.text(x0 + t * (x1 - x0) + bend, y0 + t * (y1 - y0), label, fontsize=7.5, ha="center", va="center", color="#1a5276",
                 bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.9), zorder=2)
     ax.text(_AT["recorder"][0], _AT["recorder"][1] - 0.45, "subscribes to every key of the cell (sgtm/<cell>/**)\nand writes them to MCAP",
             ha="center", va="top", fontsize=8, color="#555555")
-    ax.set_xlim(-0.7, 7.0)
+    ax.set_xlim(-0.7, 7.6)
     ax.set_ylim(-0.8, 5.5)
     ax.axis("off")
     ax.set_title("One cell's processes and the keys between them (sgtm/<cell>/<service>/<topic>)", fontsize=11)

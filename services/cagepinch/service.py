@@ -12,6 +12,7 @@ import numpy as np
 from schemas import Array
 from schemas import messages as m
 from services.bus import run_service
+from services.bus.frames import FrameCache, frame_of
 from services.cagepinch import model as cagepinch_model
 from services.nets import set_threads
 from services.vision.scale import working
@@ -22,10 +23,11 @@ class CagePinch:
         self.ens = cagepinch_model.load(weights)
         self.kappa = self.ens.kappa if kappa is None else kappa
         self.members = members
+        self.frames = None  # the service's FrameCache: requests may refer to frames seen on the bus
 
     def __call__(self, req: m.CagePinchRequest) -> m.CagePinchResult:
-        f = req.frame  # worked on at the ensemble's scale, replied in the frame's pixels
-        w = working(f.rgb.numpy(), f.depth.numpy(), f.intrinsics.fx, self.ens.mm_per_px)
+        f = frame_of(req.frame, self.frames)  # worked on at the ensemble's scale, replied in the frame's pixels
+        w = working(f.rgb.numpy(), f.depth_m(), f.intrinsics.fx, self.ens.mm_per_px)
         g = cagepinch_model.crop_geometry(w.box_from_frame(req.crop_box), min_size=cagepinch_model.min_crop_px(self.ens.mm_per_px))
         tail = w.from_frame(np.asarray(req.trace_tail, float).reshape(-1, 2))
         x = cagepinch_model.crop_input(w.rgb, w.depth, g, tail, self.ens.height_ref)
@@ -50,9 +52,11 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def make_handler(args, bus):
     set_threads(args.threads)
     try:
-        return CagePinch(Path(args.weights), args.kappa, args.members)
+        cp = CagePinch(Path(args.weights), args.kappa, args.members)
     except FileNotFoundError as e:
         raise SystemExit(f"cagepinch: {e}")
+    cp.frames = FrameCache(bus)
+    return cp
 
 
 def main(argv: list[str] | None = None) -> int:

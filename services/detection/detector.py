@@ -15,6 +15,7 @@ from services.detection import model as detection_model
 from services.detection import verifier as knot_verifier
 from services.vision.boxes import suppress_overlaps
 from services.detection.knotfilter import kept_knots, not_loops
+from services.bus.frames import frame_of
 from services.nets import channels_last, for_inference
 from services.vision.scale import working
 
@@ -37,6 +38,7 @@ class Detector:
         self.possible_floor = possible_floor
         self.loop_filter = loop_filter
         self.verifier = knot_verifier.Verifier(verifier) if verifier is not None else None
+        self.frames = None  # the service's FrameCache: requests may refer to frames seen on the bus
         if self.verifier is not None and self.verifier.height_ref != model.cfg.height_ref:
             raise ValueError(f"{verifier}: the knot verifier was trained beside a detector whose height channel is "
                              f"measured from {self.verifier.height_ref!r}, but {weights} measures it from "
@@ -102,8 +104,8 @@ class Detector:
         return _boxes(found), _boxes(possible)
 
     def __call__(self, req: m.DetectRequest) -> m.DetectResult:
-        f = req.frame
-        boxes, possible = self.detect_with_possible(f.rgb.numpy(), f.depth.numpy(), req.threshold, f.intrinsics.fx)
+        f = frame_of(req.frame, self.frames)
+        boxes, possible = self.detect_with_possible(f.rgb.numpy(), f.depth_m(), req.threshold, f.intrinsics.fx)
         return m.DetectResult(id=req.id, frame_seq=f.seq, boxes=boxes,
                               threshold=self.threshold if req.threshold is None else req.threshold, possible_knots=possible)
 

@@ -19,6 +19,7 @@ import argparse
 from pathlib import Path
 
 from services.bus import run_service
+from services.bus.frames import FrameCache
 from services.detection import model as detection_model
 from services.detection import verifier
 from services.detection.detector import OPERATING_THRESHOLD, POSSIBLE_KNOT_FLOOR, Detector
@@ -41,10 +42,12 @@ def add_args(p: argparse.ArgumentParser) -> None:
 def make_handler(args, bus):
     set_threads(args.threads)
     try:
-        return Detector(Path(args.weights), args.threshold, not args.no_loop_filter,
-                        Path(args.verifier) if args.verifier else None, args.possible_floor)
+        det = Detector(Path(args.weights), args.threshold, not args.no_loop_filter,
+                       Path(args.verifier) if args.verifier else None, args.possible_floor)
     except FileNotFoundError as e:
         raise SystemExit(f"detection: {e}")
+    det.frames = FrameCache(bus)
+    return det
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -13,16 +13,18 @@ import numpy as np
 
 from schemas import messages as m
 from services.bus import run_service
+from services.bus.frames import FrameCache, frame_of
 from services.tracing.tracer import Tracer, TracerConfig
 from services.vision.cable import cable_mask_with_depth
 from services.vision.scale import metres_per_pixel, working
 
 
-def trace(tracer: Tracer, req: m.TraceRequest) -> m.TraceResult:
+def trace(tracer: Tracer, req: m.TraceRequest, frames: FrameCache | None = None) -> m.TraceResult:
     """Trace at the working scale (the request's frame resampled to WORKING_MM_PER_PX, as
-    every camera is), reply in the request frame's pixels."""
-    f = req.frame
-    w = working(f.rgb.numpy(), f.depth.numpy(), f.intrinsics.fx)
+    every camera is), reply in the request frame's pixels. A frame by reference is resolved
+    through `frames`."""
+    f = frame_of(req.frame, frames)
+    w = working(f.rgb.numpy(), f.depth_m(), f.intrinsics.fx)
     mpp = metres_per_pixel(w.depth, w.fx)
     mask = cable_mask_with_depth(w.rgb, w.depth, 1.0 / (1000.0 * float(np.median(mpp))))  # not the robot
     out = tracer.trace(w.rgb, tuple(w.from_frame(req.start)), req.mode, [w.box_from_frame(b.box) for b in req.targets],
@@ -34,8 +36,8 @@ def trace(tracer: Tracer, req: m.TraceRequest) -> m.TraceResult:
 
 
 def make_handler(args, bus):
-    tracer = Tracer(TracerConfig())
-    return lambda req: trace(tracer, req)
+    tracer, frames = Tracer(TracerConfig()), FrameCache(bus)
+    return lambda req: trace(tracer, req, frames)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -52,7 +52,7 @@ def test_a_path_without_crossings_is_no_knot():
 def test_both_ways_round_must_read_a_knot():
     P = loose_overhand()
     frame, uv = drawn_frame(P), to_px(P)
-    length = traced_topology.path_length_m(uv, metres_per_pixel(frame.depth.numpy(), F))
+    length = traced_topology.path_length_m(uv, metres_per_pixel(frame.depth_m(), F))
     a, b = uv[0], uv[-1]
     ends = [(a[0] - 8, a[1] - 8, a[0] + 8, a[1] + 8), (b[0] - 8, b[1] - 8, b[0] + 8, b[1] + 8)]
     # a path of the same length that crosses nothing: out to an apex beside the cable and back
@@ -78,7 +78,7 @@ def test_both_ways_round_must_read_a_knot():
 def test_the_check_of_a_detection_traces_between_its_two_best_endpoints():
     P = loose_overhand()
     frame, uv = drawn_frame(P), to_px(P)
-    length = traced_topology.path_length_m(uv, metres_per_pixel(frame.depth.numpy(), F))
+    length = traced_topology.path_length_m(uv, metres_per_pixel(frame.depth_m(), F))
     a, b = uv[0], uv[-1]
     box = lambda p: (float(p[0] - 8), float(p[1] - 8), float(p[0] + 8), float(p[1] + 8))  # noqa: E731
     centre = lambda bx: ((bx[0] + bx[2]) / 2, (bx[1] + bx[3]) / 2)  # noqa: E731
@@ -104,7 +104,7 @@ def test_the_tracer_in_cable_mode_runs_the_whole_loose_knot():
 
     P = loose_overhand()
     frame, uv = drawn_frame(P), to_px(P)
-    length = traced_topology.path_length_m(uv, metres_per_pixel(frame.depth.numpy(), F))
+    length = traced_topology.path_length_m(uv, metres_per_pixel(frame.depth_m(), F))
     end = (uv[-1][0] - 8, uv[-1][1] - 8, uv[-1][0] + 8, uv[-1][1] + 8)
     out = Tracer().trace(frame.rgb.numpy(), tuple(uv[0]), "cable", [end], Z / F)
     path = traced_topology.whole_cable_path(frame, [p.points for p in out.paths], end, length)
@@ -123,7 +123,7 @@ def test_the_tracer_in_cable_mode_goes_on_past_the_other_end():
                    np.column_stack([np.linspace(-0.05, -0.1, 20), np.linspace(0.15, 0.025, 20)])[1:]])
     P = np.column_stack([P, np.full(len(P), 0.0035)])
     frame, uv = drawn_frame(P), to_px(P)
-    mpp = metres_per_pixel(frame.depth.numpy(), F)
+    mpp = metres_per_pixel(frame.depth_m(), F)
     length = traced_topology.path_length_m(uv, mpp)
     end = (uv[-1][0] - 12, uv[-1][1] - 12, uv[-1][0] + 12, uv[-1][1] + 12)
     assert any(traced_topology.path_length_m(uv[:i], mpp) < 0.5 * length and end[0] <= u <= end[2] and end[1] <= v <= end[3]

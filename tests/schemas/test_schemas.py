@@ -29,6 +29,8 @@ EXAMPLES = [
     frame(),
     s.FrameRequest(id="a:1"),
     s.DetectRequest(id="a:2", frame=frame()),
+    s.FrameRef(seq=7, digest="0f" * 16),
+    s.DetectRequest(id="a:2b", frame=s.FrameRef(seq=7, digest="0f" * 16)),
     s.DetectResult(id="a:2", frame_seq=7, boxes=[s.Box(cls="knot", box=(1, 2, 30, 40), score=0.995)], threshold=0.99,
                    possible_knots=[s.Box(cls="knot", box=(50, 2, 80, 40), score=0.7)]),
     s.TraceRequest(id="a:3", frame=frame(), start=(3.0, 4.0), mode="knot", targets=[s.Box("knot", (1, 2, 3, 4), 0.99)],
@@ -70,6 +72,26 @@ EXAMPLES = [
     s.Ping(id="a:12"),
     s.Pong(id="a:12", service="detection"),
 ]
+
+
+def test_a_frame_travels_inline_or_by_reference_and_whole_millimetres_as_uint16():
+    from services.sensing.frames import digest, frame_message
+
+    rng = np.random.default_rng(1)
+    rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    mm = (rng.integers(0, 3000, (48, 64)) * 0.001).astype(np.float32)  # a RealSense: whole millimetres
+    f = frame_message(3, rgb, mm, (500.0, 500.0, 32.0, 24.0), np.eye(4), "test")
+    assert f.depth.dtype == "<u2" and f.depth_unit == 0.001 and np.array_equal(f.depth_m(), mm)  # lossless
+    sub = mm + np.float32(1e-4)  # sub-millimetre depth (the PhoXi, the simulation) stays float32 metres
+    g = frame_message(3, rgb, sub, (500.0, 500.0, 32.0, 24.0), np.eye(4), "test")
+    assert g.depth.dtype == "<f4" and g.depth_unit == 0.0 and np.array_equal(g.depth_m(), sub)
+    assert f.digest == digest(f) and len(f.digest) == 32 and f.digest != g.digest
+    assert frame_message(4, rgb, mm, (500.0, 500.0, 32.0, 24.0), np.eye(4), "test").digest != f.digest  # the seq counts
+    for fr in (f, f.ref()):
+        back = s.decode(s.encode(s.DetectRequest(id="x", frame=fr)), s.DetectRequest).frame
+        assert type(back) is type(fr) and (back.seq, back.digest) == (3, f.digest)
+    with pytest.raises(ValueError, match="no digest"):
+        frame().ref()
 
 
 def test_every_type_has_an_example():
