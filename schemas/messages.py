@@ -73,8 +73,8 @@ class FrameRequest(Message, kw_only=True, tag="FrameRequest/1"):
 
 class CameraFrame(Message, kw_only=True, tag="CameraFrame/1"):
     """One RGB-D frame. Depth is along the optical axis, 0 where unknown: float32 metres, or
-    uint16 counts of `depth_unit` metres (a sensor's whole millimetres travel as 2 bytes a
-    pixel, not 4); `depth_m()` gives metres either way."""
+    uint16 counts of `depth_unit` metres (2 bytes a pixel, not 4: services/sensing/frames.py);
+    `depth_m()` gives metres either way."""
 
     id: str = ""  # the FrameRequest it answers, "" for a streamed frame
     seq: int
@@ -89,7 +89,7 @@ class CameraFrame(Message, kw_only=True, tag="CameraFrame/1"):
     def depth_m(self) -> "np.ndarray":
         """The depth in metres, float32 (a read-only view when it travels as metres)."""
         d = self.depth.numpy()
-        return d if self.depth_unit == 0.0 else (d.astype(np.float64) * self.depth_unit).astype(np.float32)
+        return d if self.depth_unit == 0.0 else d.astype(np.float32) * np.float32(self.depth_unit)
 
     def ref(self) -> "FrameRef":
         """This frame by reference (it must carry its digest)."""

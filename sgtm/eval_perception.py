@@ -242,9 +242,9 @@ def _world():
 def published(bus, frame: m.CameraFrame) -> m.FrameRef:
     """The frame published on sensing/rep, as the sensing service replies it in a rollout, and
     the reference the requests then carry."""
-    from services.sensing.frames import with_digest
+    from services.sensing.frames import sensed
 
-    f = frame if frame.digest else with_digest(frame)
+    f = sensed(frame)
     bus.publish("sensing", "rep", f)
     return f.ref()
 
@@ -254,12 +254,13 @@ def evaluate(scenes: list[Scene], bus, untie_n: int, margin: float = 0.1, inline
 
     from orchestrator.pixels import grasp_point, px_per_mm  # the grasp targets exactly as the policy makes them
     from orchestrator.policy import centre, snap_radius_px
+    from services.sensing.frames import sensed
 
     res = Results()
     untie_jobs = []
     for sc in tqdm(scenes, desc="perception", unit="frame", file=sys.stderr):
         # the requests refer to the frame, as the orchestrator's do (inline: carry it)
-        frame = sc.frame if inline else published(bus, sc.frame)
+        frame = sensed(sc.frame) if inline else published(bus, sc.frame)
         t_step, not_step = time.perf_counter(), 0.0
         t = time.perf_counter()
         det = bus.call("detection", m.DetectRequest(id="", frame=frame), timeout=60)

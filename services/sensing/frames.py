@@ -10,7 +10,8 @@ import numpy as np
 from schemas import Array
 from schemas import messages as m
 
-MM = 0.001  # a depth of whole millimetres travels as uint16 counts of this (2 bytes a pixel, not 4)
+MM = 0.001  # whole-millimetre depth (a RealSense, a 16-bit PNG) travels as uint16 counts of this
+TENTH_MM = 0.0001  # any other depth up to 6.55 m as counts of this: rounding of at most 0.05 mm
 
 
 def frame_message(seq: int, rgb: np.ndarray, depth: np.ndarray, K: tuple, pose: np.ndarray, source: str) -> m.CameraFrame:
@@ -23,20 +24,32 @@ def frame_message(seq: int, rgb: np.ndarray, depth: np.ndarray, K: tuple, pose: 
 
 
 def depth_on_wire(depth: np.ndarray) -> tuple[np.ndarray, float]:
-    """Depth in metres as it travels: uint16 millimetres when every value is a whole millimetre
-    below 65.5 m (a RealSense, a 16-bit PNG), so nothing the sensor had is lost; float32 metres
-    otherwise (the PhoXi's and the simulated camera's sub-millimetre depth)."""
+    """Depth in metres as it travels: uint16 counts (2 bytes a pixel, not 4), of 1 mm when every
+    value is a whole millimetre (nothing lost), else of 0.1 mm. Rounding to 0.1 mm loses nothing
+    a depth camera has: the PhoXi's depth scatters ~3.7 mm on the foam (REAL-CELL-NOTES), the
+    simulated one's as much, 70 times the rounding's worst. Beyond 6.55 m: float32 metres."""
     d = np.asarray(depth, np.float32)
-    if not d.size or not _whole_mm(d.ravel()[:: max(1, d.size // 2000)]):  # most sources fail on a sample, fast
+    if not d.size or d.min() < 0 or d.max() >= 65535 * TENTH_MM:
         return d, 0.0
-    return (np.rint(d / MM).astype(np.uint16), MM) if _whole_mm(d) else (d, 0.0)
+    unit = MM if _on_grid(d.ravel()[:: max(1, d.size // 2000)], MM) and _on_grid(d, MM) else TENTH_MM
+    return np.rint(d / np.float32(unit)).astype(np.uint16), unit
 
 
-def _whole_mm(d: np.ndarray) -> bool:
-    """Every value a whole millimetre in [0, 65.535] m that comes back bit for bit as
-    CameraFrame.depth_m computes it."""
-    mm = np.rint(d.astype(np.float64) / MM)
-    return bool(mm.min() >= 0 and mm.max() < 65536 and np.array_equal((mm * MM).astype(np.float32), d))
+def _on_grid(d: np.ndarray, unit: float) -> bool:
+    """Every value a whole number of `unit`s, to float32's own rounding."""
+    q = d / np.float32(unit)
+    return bool(np.all(np.abs(q - np.rint(q)) < 1e-3))
+
+
+def sensed(f: m.CameraFrame) -> m.CameraFrame:
+    """A frame as the sensing service sends it (depth on the wire, its digest), from one made
+    otherwise (the held-out states `sgtm eval perception` keeps)."""
+    if f.depth_unit == 0.0 and f.depth.dtype == "<f4":
+        d, unit = depth_on_wire(f.depth.numpy())
+        import msgspec
+
+        f = msgspec.structs.replace(f, depth=Array.of(d), depth_unit=unit)
+    return f if f.digest else with_digest(f)
 
 
 def digest(f: m.CameraFrame) -> str:

@@ -74,19 +74,23 @@ EXAMPLES = [
 ]
 
 
-def test_a_frame_travels_inline_or_by_reference_and_whole_millimetres_as_uint16():
+def test_a_frame_travels_inline_or_by_reference_and_its_depth_as_uint16():
     from services.sensing.frames import digest, frame_message
 
     rng = np.random.default_rng(1)
     rgb = rng.integers(0, 255, (48, 64, 3), dtype=np.uint8)
+    K = (500.0, 500.0, 32.0, 24.0)
     mm = (rng.integers(0, 3000, (48, 64)) * 0.001).astype(np.float32)  # a RealSense: whole millimetres
-    f = frame_message(3, rgb, mm, (500.0, 500.0, 32.0, 24.0), np.eye(4), "test")
-    assert f.depth.dtype == "<u2" and f.depth_unit == 0.001 and np.array_equal(f.depth_m(), mm)  # lossless
-    sub = mm + np.float32(1e-4)  # sub-millimetre depth (the PhoXi, the simulation) stays float32 metres
-    g = frame_message(3, rgb, sub, (500.0, 500.0, 32.0, 24.0), np.eye(4), "test")
-    assert g.depth.dtype == "<f4" and g.depth_unit == 0.0 and np.array_equal(g.depth_m(), sub)
+    f = frame_message(3, rgb, mm, K, np.eye(4), "test")
+    assert f.depth.dtype == "<u2" and f.depth_unit == 0.001
+    assert np.abs(f.depth_m() - mm).max() <= 1e-6  # nothing lost but float32's own rounding
+    sub = (1.0 + rng.normal(0, 0.004, (48, 64))).astype(np.float32)  # sub-millimetre depth (the PhoXi)
+    g = frame_message(3, rgb, sub, K, np.eye(4), "test")
+    assert g.depth.dtype == "<u2" and g.depth_unit == 0.0001 and np.abs(g.depth_m() - sub).max() <= 0.5e-4 + 1e-6
+    far = np.full((48, 64), 7.0, np.float32)  # past 6.55 m: float32 metres
+    assert frame_message(3, rgb, far, K, np.eye(4), "test").depth.dtype == "<f4"
     assert f.digest == digest(f) and len(f.digest) == 32 and f.digest != g.digest
-    assert frame_message(4, rgb, mm, (500.0, 500.0, 32.0, 24.0), np.eye(4), "test").digest != f.digest  # the seq counts
+    assert frame_message(4, rgb, mm, K, np.eye(4), "test").digest != f.digest  # the seq counts
     for fr in (f, f.ref()):
         back = s.decode(s.encode(s.DetectRequest(id="x", frame=fr)), s.DetectRequest).frame
         assert type(back) is type(fr) and (back.seq, back.digest) == (3, f.digest)
