@@ -6,9 +6,9 @@ which no calibration can pass).
 On the held-out states of `sgtm eval perception --scenes FILE` (seeds from 1,000,000) or on
 `sgtm datagen` frames held out from the weights' training:
 
-    python bench/knot_ranking.py --weights services/detection/weights/detector.pt data/det_ft.pt \
+    python bench/knot_ranking.py --weights services/detection/weights/detector.safetensors data/det_ft.safetensors \
         --scenes data/eval_scenes_200.pkl
-    python bench/knot_ranking.py --weights data/det_ft.pt --frames data/calib_eval_val
+    python bench/knot_ranking.py --weights data/det_ft.safetensors --frames data/calib_eval_val
 
 A box is true when it overlaps a true knot's box at IoU 0.5 (as the eval counts); a second
 box on a knot already found is false. The boxes ranked are those the detection service keeps

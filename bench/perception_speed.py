@@ -76,12 +76,7 @@ def main() -> int:
     det_served = for_inference(det_plain)
     cp_ens = cagepinch_model.load()
     cp_served, cp_ref = cp_ens.members, cp_ens.height_ref  # load() folds them for serving
-    cp_plain = []  # the same weights, plain
-    ck = torch.load(cagepinch_model.WEIGHTS, map_location="cpu", weights_only=False)
-    for sd in ck["members"]:
-        m = cagepinch_model.CagePinchFCN(tuple(ck["widths"]), ck["dec_ch"])
-        m.load_state_dict(sd)
-        cp_plain.append(m.eval())
+    cp_plain = [m.eval() for m in cagepinch_model.load(trainable=True).members]  # the same weights, plain
     detector = Detector()
 
     ref = det_plain.cfg.height_ref  # what the shipped weights were trained on

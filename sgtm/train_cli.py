@@ -36,7 +36,7 @@ RESUME_HELP = "go on from the checkpoint an interrupted run with the same option
 
 
 def add_detection(p: argparse.ArgumentParser) -> None:
-    add_common_args(p, shipped("detection", "detector.pt"), steps=3000, batch=8)
+    add_common_args(p, shipped("detection", "detector.safetensors"), steps=3000, batch=8)
     p.add_argument("--resume", action="store_true", help=RESUME_HELP)
     p.add_argument("--crop", type=int, default=256, help="training crop side (the network is fully convolutional)")
     p.add_argument("--init", default=None, help="continue training from these weights (with --steps 0: calibrate them again)")
@@ -64,8 +64,8 @@ def add_detection(p: argparse.ArgumentParser) -> None:
 
 
 def add_verifier(p: argparse.ArgumentParser) -> None:
-    add_common_args(p, shipped("detection", "knot_verifier.pt"), steps=3000, batch=64)
-    p.add_argument("--detector", default=shipped("detection", "detector.pt"), help="the detector whose knot proposals are verified")
+    add_common_args(p, shipped("detection", "knot_verifier.safetensors"), steps=3000, batch=64)
+    p.add_argument("--detector", default=shipped("detection", "detector.safetensors"), help="the detector whose knot proposals are verified")
     p.add_argument("--calibrate-on", choices=("all", "generated"), default="generated",
                    help="held-out frames the knot score is calibrated on: all, or only generated states "
                         "(initial and after random primitives, not those of recorded rollouts)")
@@ -76,7 +76,7 @@ def add_verifier(p: argparse.ArgumentParser) -> None:
 
 
 def add_cagepinch(p: argparse.ArgumentParser) -> None:
-    add_common_args(p, shipped("cagepinch", "cagepinch.pt"), steps=2000, batch=16)
+    add_common_args(p, shipped("cagepinch", "cagepinch.safetensors"), steps=2000, batch=16)
     p.add_argument("--resume", action="store_true", help=RESUME_HELP + " (members finished before the interruption)")
     p.add_argument("--init", default=None, help="start each member from these weights' member (as many members as they have)")
     p.add_argument("--members", type=int, default=3, help="ensemble members (different initialisations)")

@@ -13,7 +13,6 @@ thread.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,12 +21,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from services.nets import HEIGHT_REFS, UNetLite, channels_last, for_inference, frame_maps
+from services.nets import HEIGHT_REFS, UNetLite, channels_last, for_inference, frame_maps, weights
 from services.vision.scale import WORKING_MM_PER_PX
 
 CROP = 96
 TAIL_SIGMA_PX = 2.0  # the incoming segment's Gaussian, in crop pixels
-WEIGHTS = Path(__file__).resolve().parent / "weights" / "cagepinch.pt"
+WEIGHTS = Path(__file__).resolve().parent / "weights" / "cagepinch.safetensors"
 PAPER_KAPPA = 0.35
 MIN_CROP_MM = 100.0  # the smallest crop, at the table: 40 px of the 2.55 mm frames it was first trained on
 
@@ -132,10 +131,10 @@ class Ensemble:
 
 def save(members: list[CagePinchFCN], path: Path, kappa: float, meta: dict, height_ref: str,
          mm_per_px: float | None = WORKING_MM_PER_PX) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"widths": members[0].widths, "dec_ch": members[0].dec_ch, "kappa": kappa, "height_ref": height_ref,
-                "mm_per_px": mm_per_px,
-                "members": [m.state_dict() for m in members], "meta": json.dumps(meta)}, path)
+    tensors = {f"members.{i}.{k}": v for i, m in enumerate(members) for k, v in m.state_dict().items()}
+    weights.save(path, "cagepinch", tensors, {"widths": members[0].widths, "dec_ch": members[0].dec_ch, "kappa": kappa,
+                                              "height_ref": height_ref, "mm_per_px": mm_per_px, "members": len(members),
+                                              "meta": meta})
 
 
 def load(path: Path = WEIGHTS, trainable: bool = False) -> Ensemble:
@@ -143,13 +142,23 @@ def load(path: Path = WEIGHTS, trainable: bool = False) -> Ensemble:
     was trained, to be trained on (`sgtm train cagepinch --init`)."""
     if not path.exists():
         raise FileNotFoundError(f"{path}: no cage-pinch weights (train them with `sgtm train cagepinch`)")
-    ck = torch.load(path, map_location="cpu", weights_only=False)
-    members = []
-    for sd in ck["members"]:
-        m = CagePinchFCN(tuple(ck["widths"]), ck["dec_ch"])
+    tensors, f = weights.load(path, "cagepinch")
+    members = [{k.split(".", 2)[2]: v for k, v in tensors.items() if k.startswith(f"members.{i}.")} for i in range(f["members"])]
+    ens = build(f, members, path)
+    if not trainable:
+        ens.members = [for_inference(m) for m in ens.members]
+    return ens
+
+
+def build(fields: dict, members: list[dict], path: Path | str = "weights") -> Ensemble:
+    """The ensemble (members as trained) that a weight file's fields and member state dicts
+    make (what `load` serves; the conversion of the earlier torch files too)."""
+    nets = []
+    for sd in members:
+        m = CagePinchFCN(tuple(fields["widths"]), fields["dec_ch"])
         m.load_state_dict(sd)
-        members.append(m if trainable else for_inference(m))
-    height_ref = ck.get("height_ref", "median")  # weights saved without it were trained so
+        nets.append(m)
+    height_ref = fields.get("height_ref", "median")  # weights saved without it were trained so
     if height_ref not in HEIGHT_REFS:
         raise ValueError(f"{path}: unknown height reference {height_ref!r}")
-    return Ensemble(members, float(ck["kappa"]), json.loads(ck.get("meta", "{}")), height_ref, ck.get("mm_per_px"))
+    return Ensemble(nets, float(fields["kappa"]), fields.get("meta", {}), height_ref, fields.get("mm_per_px"))

@@ -10,7 +10,6 @@ measured probability that the box is true, and the paper's 99% threshold means s
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,12 +18,12 @@ import torch
 from torch import nn
 import torch.nn.functional as F
 
-from services.nets import HEIGHT_REFS, UNetLite, frame_maps
+from services.nets import HEIGHT_REFS, UNetLite, frame_maps, weights
 from services.vision.scale import WORKING_MM_PER_PX
 
 CLASSES = ("endpoint", "knot")
 STRIDE = 4
-WEIGHTS = Path(__file__).resolve().parent / "weights" / "detector.pt"
+WEIGHTS = Path(__file__).resolve().parent / "weights" / "detector.safetensors"
 
 
 @dataclass
@@ -148,21 +147,26 @@ def deepened(model: CenterNetLite, strides: tuple[int, ...]) -> CenterNetLite:
 
 
 def save(model: CenterNetLite, calib: Calibration, path: Path, meta: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"config": model.cfg.__dict__, "state_dict": model.state_dict(),
-                "calibration": calib.knots, "meta": json.dumps(meta)}, path)
+    weights.save(path, "detector", model.state_dict(), {"config": model.cfg.__dict__, "calibration": calib.knots, "meta": meta})
 
 
 def load(path: Path = WEIGHTS) -> tuple[CenterNetLite, Calibration, dict]:
     if not path.exists():
         raise FileNotFoundError(f"{path}: no detector weights (train them with `sgtm train detection`)")
-    ck = torch.load(path, map_location="cpu", weights_only=False)
+    tensors, f = weights.load(path, "detector")
+    return build(f["config"], tensors, f["calibration"], f["meta"], path)
+
+
+def build(config: dict, state_dict: dict, calibration: dict, meta: dict, path: Path | str = "weights"
+          ) -> tuple[CenterNetLite, Calibration, dict]:
+    """The detector a weight file's fields make (what `load` returns; the conversion of the
+    earlier torch files too)."""
     cfg = DetectorConfig(**{"height_ref": "median", "mm_per_px": None} | {k: tuple(v) if isinstance(v, list) else v
-                                                       for k, v in ck["config"].items()})
+                                                       for k, v in config.items()})
     if cfg.height_ref not in HEIGHT_REFS:
         raise ValueError(f"{path}: unknown height reference {cfg.height_ref!r}")
     model = CenterNetLite(cfg)
-    model.load_state_dict(ck["state_dict"])
+    model.load_state_dict(state_dict)
     model.eval()
-    calib = Calibration({k: [tuple(p) for p in v] for k, v in ck["calibration"].items()})
-    return model, calib, json.loads(ck.get("meta", "{}"))
+    calib = Calibration({k: [tuple(p) for p in v] for k, v in calibration.items()})
+    return model, calib, meta

@@ -11,7 +11,6 @@ negatives), and its output is calibrated on held-out frames into the knot box's 
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,9 +20,9 @@ import torch
 from torch import nn
 
 from services.detection.model import Calibration
-from services.nets import ConvBN, channels_last, for_inference
+from services.nets import ConvBN, channels_last, for_inference, weights
 
-WEIGHTS = Path(__file__).resolve().parent / "weights" / "knot_verifier.pt"
+WEIGHTS = Path(__file__).resolve().parent / "weights" / "knot_verifier.safetensors"
 CROP = 64  # crop side in pixels, after scaling
 MARGIN = 1.4  # crop side / the box's longer side
 MIN_SIDE_PX = 32.0  # at 640 px width: small boxes are seen with some cable around them
@@ -90,12 +89,10 @@ class Verifier:
     def __init__(self, path: Path = WEIGHTS):
         if not path.exists():
             raise FileNotFoundError(f"{path}: no knot verifier weights (train them with `sgtm train verifier`)")
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-        self.net = KnotVerifier(VerifierConfig(**{k: tuple(v) for k, v in ck["config"].items()}))
-        self.net.load_state_dict(ck["state_dict"])
-        self.net = for_inference(self.net)
-        self.calib = Calibration({"knot": [tuple(p) for p in ck["calibration"]]})
-        self.meta = json.loads(ck.get("meta", "{}"))
+        tensors, f = weights.load(path, "knot_verifier")
+        net, calibration, self.meta = build(f["config"], tensors, f["calibration"], f["meta"])
+        self.net = for_inference(net)
+        self.calib = Calibration({"knot": calibration})
         # it crops the detector's input, so it serves only a detector of the same height channel;
         # verifiers saved without it were trained beside detectors of "median"
         self.height_ref = self.meta.get("height_ref", "median")
@@ -113,7 +110,12 @@ class Verifier:
         return self.calib("knot", self.probabilities(x, boxes, raw))
 
 
+def build(config: dict, state_dict: dict, calibration: list, meta: dict) -> tuple[KnotVerifier, list[tuple[float, float]], dict]:
+    """The verifier (as trained, not folded for serving) a weight file's fields make."""
+    net = KnotVerifier(VerifierConfig(**{k: tuple(v) for k, v in config.items()}))
+    net.load_state_dict(state_dict)
+    return net.eval(), [tuple(p) for p in calibration], meta
+
+
 def save(net: KnotVerifier, calibration: list[tuple[float, float]], path: Path, meta: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"config": net.cfg.__dict__, "state_dict": net.state_dict(), "calibration": calibration,
-                "meta": json.dumps(meta)}, path)
+    weights.save(path, "knot_verifier", net.state_dict(), {"config": net.cfg.__dict__, "calibration": calibration, "meta": meta})

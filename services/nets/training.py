@@ -59,7 +59,7 @@ def load_checkpoint(out, signature: dict) -> dict | None:
     path = checkpoint_path(out)
     if not path.exists():
         return None
-    ck = torch.load(path, map_location="cpu", weights_only=False)
+    ck = torch.load(path, map_location="cpu", weights_only=True)  # tensors, numbers, strings: nothing to run
     if ck.get("signature") != signature:
         raise ValueError(f"{path}: a checkpoint of another training run (other options); remove it to start afresh")
     torch.set_rng_state(ck["torch_rng"])

@@ -63,7 +63,7 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     from services.detection import model as detection_model
     from services.nets.datasets import read_frame
 
-    det = tmp_path / "det.pt"
+    det = tmp_path / "det.safetensors"
     p = subprocess.run([PY, "-m", "sgtm", "train", "detection", "--data", str(tiny_data), "--steps", "2",
                         "--batch", "2", "--crop", "128", "--out", str(det)], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
@@ -72,7 +72,7 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     assert model.cfg.height_ref == "table" and meta["height_ref"] == "table"
     # calibrated again, on the knot boxes the service keeps and by cumulative precision: how the
     # weights were trained is kept
-    again = tmp_path / "det_kept.pt"
+    again = tmp_path / "det_kept.safetensors"
     p = subprocess.run([PY, "-m", "sgtm", "train", "detection", "--data", str(tiny_data), "--steps", "0",
                         "--init", str(det), "--calibrate-kept", "--cumulative-at", "0.99", "--out", str(again)], cwd=REPO,
                        capture_output=True, text=True, timeout=600)
@@ -81,11 +81,11 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     assert meta2["calibrated_on_kept_boxes"] and meta2["steps"] == 0 and meta2["trained"]["steps"] == 2
     assert meta2["cumulative_at"] == 0.99
     p = subprocess.run([PY, "-m", "sgtm", "train", "detection", "--data", str(tiny_data), "--steps", "0",
-                        "--init", str(det), "--cumulative-at", "1.5", "--out", str(tmp_path / "no.pt")], cwd=REPO,
+                        "--init", str(det), "--cumulative-at", "1.5", "--out", str(tmp_path / "no.safetensors")], cwd=REPO,
                        capture_output=True, text=True, timeout=600)
-    assert p.returncode == 2 and "precision in (0, 1)" in p.stderr and not (tmp_path / "no.pt").exists()
+    assert p.returncode == 2 and "precision in (0, 1)" in p.stderr and not (tmp_path / "no.safetensors").exists()
     # grown by a stage and trained on
-    grown = tmp_path / "det_grown.pt"
+    grown = tmp_path / "det_grown.safetensors"
     p = subprocess.run([PY, "-m", "sgtm", "train", "detection", "--data", str(tiny_data), "--steps", "1",
                         "--batch", "2", "--crop", "128", "--init", str(det), "--add-stage", "32", "--height-ref", "median",
                         "--out", str(grown)],
@@ -94,21 +94,21 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     model3, _, meta3 = detection_model.load(grown)
     assert model3.cfg.widths == tuple(model.cfg.widths) + (32,) and meta3["added_stage"] == 32 and meta3["init_meta"]["steps"] == 2
     assert model3.cfg.height_ref == "median"  # --height-ref overrides the reference of the --init weights ("table")
-    cp = tmp_path / "cp.pt"
+    cp = tmp_path / "cp.safetensors"
     p = subprocess.run([PY, "-m", "sgtm", "train", "cagepinch", "--data", str(tiny_data), "--steps", "1",
                         "--batch", "2", "--members", "2", "--out", str(cp)], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
     ens = cagepinch_model.load(cp)
     assert len(ens.members) == 2 and ens.kappa == cagepinch_model.PAPER_KAPPA
     # trained on from those weights (as the served members cannot be: BatchNorm is folded)
-    cp2 = tmp_path / "cp2.pt"
+    cp2 = tmp_path / "cp2.safetensors"
     p = subprocess.run([PY, "-m", "sgtm", "train", "cagepinch", "--data", str(tiny_data), "--steps", "1", "--batch", "2",
                         "--members", "2", "--init", str(cp), "--out", str(cp2)], cwd=REPO, capture_output=True, text=True,
                        timeout=600)
     assert p.returncode == 0, p.stderr
     assert cagepinch_model.load(cp2).meta["init"] == str(cp)
     p = subprocess.run([PY, "-m", "sgtm", "train", "cagepinch", "--data", str(tiny_data), "--steps", "1", "--members", "3",
-                        "--init", str(cp), "--out", str(tmp_path / "no_cp.pt")], cwd=REPO, capture_output=True, text=True,
+                        "--init", str(cp), "--out", str(tmp_path / "no_cp.safetensors")], cwd=REPO, capture_output=True, text=True,
                        timeout=600)
     assert p.returncode == 2 and "2 member(s)" in p.stderr
     s = json.loads((tiny_data / "labels.jsonl").read_text().splitlines()[0])
@@ -121,7 +121,7 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     from services.detection import verifier
     from services.detection.detector import Detector
 
-    ver = tmp_path / "ver.pt"
+    ver = tmp_path / "ver.safetensors"
     p = subprocess.run([PY, "-m", "sgtm", "train", "verifier", "--data", str(tiny_data), "--val", str(tiny_data),
                         "--steps", "2", "--batch", "4", "--cumulative-at", "0.99", "--out", str(ver)], cwd=REPO,
                        capture_output=True, text=True, timeout=600)
@@ -130,8 +130,8 @@ def test_tiny_training_runs_end_to_end(tiny_data, tmp_path):
     assert v.meta["steps"] == 2 and v.meta["train_proposals"] > 0 and "calibration_at_0.99" in v.meta
     assert v.meta["cumulative_at"] == 0.99 and "cumulative_step_at_probability" in v.meta
     p = subprocess.run([PY, "-m", "sgtm", "train", "verifier", "--data", str(tiny_data), "--cumulative-at", "0",
-                        "--out", str(tmp_path / "no_ver.pt")], cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert p.returncode == 2 and "precision in (0, 1)" in p.stderr and not (tmp_path / "no_ver.pt").exists()
+                        "--out", str(tmp_path / "no_ver.safetensors")], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "precision in (0, 1)" in p.stderr and not (tmp_path / "no_ver.safetensors").exists()
     boxes = Detector(verifier=ver).detect(rgb, depth, threshold=0.0)
     assert all(0.0 <= b.score <= 1.0 for b in boxes)
     # it crops the detector's input: beside a detector of another height channel it is refused
@@ -203,14 +203,15 @@ def test_training_resumes_from_its_checkpoint_to_the_same_weights(tiny_data, tmp
     """Detection: a run stopped after its checkpoint and resumed ends with the weights of an
     uninterrupted run; the checkpoint is gone when the run ends."""
     import torch
+    from safetensors.torch import load_file
 
     from services.detection import train as detection_train
     from services.nets import training
 
     common = dict(data=str(tiny_data), val=None, steps=4, batch=2, crop=96, lr=1e-3, seed=3, threads=1, log=lambda *a: None)
-    straight = tmp_path / "straight.pt"
+    straight = tmp_path / "straight.safetensors"
     detection_train.train(out=straight, **common)
-    resumed = tmp_path / "resumed.pt"
+    resumed = tmp_path / "resumed.safetensors"
     every, training.CHECKPOINT_EVERY = training.CHECKPOINT_EVERY, 2
     detection_train.CHECKPOINT_EVERY = 2
     try:
@@ -233,5 +234,5 @@ def test_training_resumes_from_its_checkpoint_to_the_same_weights(tiny_data, tmp
         training.CHECKPOINT_EVERY = detection_train.CHECKPOINT_EVERY = every
         detection_train.train_step = real_step
     assert not training.checkpoint_path(resumed).exists()
-    a, b = (torch.load(p, map_location="cpu", weights_only=False)["state_dict"] for p in (straight, resumed))
+    a, b = (load_file(p) for p in (straight, resumed))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

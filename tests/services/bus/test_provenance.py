@@ -31,9 +31,9 @@ def test_a_packed_ref_is_found(tmp_path):
 
 
 def test_process_info_names_each_weight_file_by_its_sha256(tmp_path):
-    w = tmp_path / "w.pt"
+    w = tmp_path / "w.safetensors"
     w.write_bytes(b"weights")
-    info = provenance.process_info({"weights": str(w), "verifier": None, "missing": str(tmp_path / "none.pt")})
+    info = provenance.process_info({"weights": str(w), "verifier": None, "missing": str(tmp_path / "none.safetensors")})
     assert info["sha256:weights"] == hashlib.sha256(b"weights").hexdigest()
     assert "sha256:verifier" not in info and "sha256:missing" not in info
     assert info["version"]

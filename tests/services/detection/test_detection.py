@@ -190,8 +190,8 @@ def test_a_deepened_detector_answers_as_the_one_it_grew_from_and_loads_back(tmp_
     with torch.no_grad():
         a, b = small(x), deep(x)
         assert all(torch.equal(a[k], b[k]) for k in a)
-        detection_model.save(deep, detection_model.Calibration(), tmp_path / "d.pt", {})
-        back, _, _ = detection_model.load(tmp_path / "d.pt")
+        detection_model.save(deep, detection_model.Calibration(), tmp_path / "d.safetensors", {})
+        back, _, _ = detection_model.load(tmp_path / "d.safetensors")
         assert all(torch.equal(back(x)[k], b[k]) for k in b)
         deep.body.stages[1][-1].b[1].weight.fill_(0.5)  # once trained, the block is heard
         assert not torch.equal(deep(x)["heat"], a["heat"])
