@@ -6,7 +6,9 @@
 #
 # Variables: SGTM_BUS (Zenoh endpoint, default tcp/127.0.0.1:7447), SGTM_CELL (key prefix
 # sgtm/<cell>/, default "default"), SGTM_RECORD (the MCAP file the recorder writes; `sgtm up`
-# sets it to --record or a new file under runs/).
+# sets it to --record, else $SGTM_RECORD, else a new file under runs/). Each is taken from the
+# shell's environment first, then a .env beside this file, as docker compose takes them.
+# A copy ships in the package (sgtm/data/compose.yaml): copy this file there after editing it.
 # Labels: sgtm.role=router marks the router (the first entry); sgtm.service names the
 # liveliness token to wait for when it differs from the entry name.
 name: sgtm

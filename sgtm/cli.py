@@ -61,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
         if os.environ.get("SGTM_TRACEBACK"):
             raise
         where = f"sgtm {argv[0]}" if argv else "sgtm"
-        print(f"{where}: {type(e).__name__}: {e} (SGTM_TRACEBACK=1 shows where)", file=sys.stderr)
+        message = " ".join(str(e).split())  # one line, whatever the message held (a YAML error's marks, a log tail)
+        print(f"{where}: {type(e).__name__}: {message} (SGTM_TRACEBACK=1 shows where)", file=sys.stderr)
         return 1
 
 

@@ -116,12 +116,13 @@ def read_dotenv(path: str | Path) -> dict[str, str]:
     return out
 
 
-def compose_env(path: str | Path, given: Mapping[str, str], shell: Mapping[str, str] | None = None) -> dict[str, str]:
+def compose_env(project: str | Path, given: Mapping[str, str], shell: Mapping[str, str] | None = None) -> dict[str, str]:
     """The variables a compose file is interpolated with, as docker compose takes them: what
-    sgtm was told on its command line (`given`) first, then the shell's environment, then a
-    `.env` beside the compose file; the file's own `${VAR:-default}`s fill in the rest."""
+    sgtm was told on its command line (`given`) first, then the shell's environment, then the
+    `.env` of the project directory (beside the compose file); the file's own
+    `${VAR:-default}`s fill in the rest."""
     shell = os.environ if shell is None else shell
-    return read_dotenv(Path(path).parent / ".env") | dict(shell) | dict(given)
+    return read_dotenv(Path(project) / ".env") | dict(shell) | dict(given)
 
 
 def load(path: str | Path, env: Mapping[str, str]) -> list[Entry]:
@@ -132,7 +133,7 @@ def load(path: str | Path, env: Mapping[str, str]) -> list[Entry]:
     except FileNotFoundError:
         raise ComposeError(f"{path}: no such compose file") from None
     except yaml.YAMLError as e:
-        raise ComposeError(f"{path}: not valid YAML: {e}") from None
+        raise ComposeError(f"{path}: not valid YAML: {' '.join(str(e).split())}") from None
     services = (doc or {}).get("services")
     if not isinstance(services, dict) or not services:
         raise ComposeError(f"{path}: no `services:` map")

@@ -19,20 +19,22 @@ from typing import IO
 
 from sgtm.compose import ComposeError, Entry, compose_env, load, start_order
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
 COLORS = ["36", "33", "35", "32", "34", "31", "96", "93", "95", "92"]
-
-
-PACKAGED_COMPOSE = Path(__file__).resolve().parent / "data" / "compose.yaml"  # a copy of ./compose.yaml, shipped
+# the top-level compose.yaml, shipped in the package (tests/sgtm/test_compose.py fails when it differs)
+PACKAGED_COMPOSE = Path(__file__).resolve().parent / "data" / "compose.yaml"
 
 
 def default_compose_file() -> Path:
-    """`./compose.yaml`, else the source tree's (a checkout), else the one shipped in the package
-    (an installed wheel)."""
-    for p in (Path.cwd() / "compose.yaml", REPO_ROOT / "compose.yaml"):
-        if p.is_file():
-            return p
-    return PACKAGED_COMPOSE
+    """`./compose.yaml`, else the one shipped in the package (`--compose FILE` comes first)."""
+    here = Path.cwd() / "compose.yaml"
+    return here if here.is_file() else PACKAGED_COMPOSE
+
+
+def project_dir(compose_file: str | Path) -> Path:
+    """Where the services run and `.env` is read: beside the compose file, as docker compose has
+    it; for the packaged copy (inside the installed package) the current directory."""
+    compose_file = Path(compose_file).resolve()
+    return Path.cwd() if compose_file == PACKAGED_COMPOSE else compose_file.parent
 
 
 def resolve_command(cmd: list[str]) -> list[str]:
@@ -62,14 +64,16 @@ class Launcher:
                  cwd: str | Path | None = None, with_router: bool = True):
         self.compose_file = Path(compose_file)
         self.env = env
+        project = Path(cwd) if cwd else project_dir(self.compose_file)
         # without the router: another stack's router (or the benchmark's) carries this cell
-        self.entries = [e for e in start_order(load(self.compose_file, compose_env(self.compose_file, env))) if with_router or not e.is_router]
+        self.entries = [e for e in start_order(load(self.compose_file, compose_env(project, env))) if with_router or not e.is_router]
         width = max(len(e.name) for e in self.entries)
         self.width = width
         self.children = [Child(e, COLORS[i % len(COLORS)]) for i, e in enumerate(self.entries)]
         self.out = out
-        self.cwd = str(cwd or self.compose_file.parent)
-        self._out_lock = threading.Lock()
+        self.cwd = str(project)
+        # re-entrant: the Ctrl-C handler says so on the main thread, perhaps while it is saying a line
+        self._out_lock = threading.RLock()
         self.stopping = threading.Event()
         self._color = hasattr(out, "isatty") and out.isatty()
 
@@ -221,28 +225,37 @@ def default_record_path() -> str:
 
 def add_parser(sub) -> None:
     pu = sub.add_parser("up", help="start every service of compose.yaml, recording on")
-    pu.add_argument("--compose", default=None, help="compose file (default: ./compose.yaml, else the project's)")
-    pu.add_argument("--record", default=None, help="MCAP file to record to (default: a new file under runs/)")
+    pu.add_argument("--compose", default=None, help="compose file (default: ./compose.yaml, else the one shipped with sgtm)")
+    pu.add_argument("--record", default=None, help="MCAP file to record to (default: $SGTM_RECORD, else a new file under runs/)")
     pu.add_argument("--bus", default=None, help="Zenoh endpoint (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
     pu.add_argument("--cell", default=None, help="robot cell (default: $SGTM_CELL or 'default')")
     pu.add_argument("--wait", type=float, default=60.0, help="seconds to wait for each service's liveliness")
 
 
-def run(args) -> int:
-    """`sgtm up`."""
+def cell_variables(compose: str | Path | None, bus: str | None, cell: str | None, record: str | None) -> dict[str, str]:
+    """SGTM_BUS, SGTM_CELL and SGTM_RECORD (absolute) for `sgtm up` and `sgtm run`: the option
+    given, else the shell's variable, else the `.env` beside the compose file, else sgtm's default."""
     from services.bus import bus_endpoints, default_cell
 
-    record = os.path.abspath(args.record or default_record_path())
-    env = {
-        "SGTM_BUS": ",".join(bus_endpoints(args.bus)),
-        "SGTM_CELL": default_cell(args.cell),
-        "SGTM_RECORD": record,
+    flags = {k: v for k, v in (("SGTM_BUS", bus), ("SGTM_CELL", cell), ("SGTM_RECORD", record)) if v}
+    known = compose_env(project_dir(compose or default_compose_file()), flags)
+    return {
+        "SGTM_BUS": ",".join(bus_endpoints(known.get("SGTM_BUS"))),
+        "SGTM_CELL": default_cell(known.get("SGTM_CELL")),
+        "SGTM_RECORD": os.path.abspath(known.get("SGTM_RECORD") or default_record_path()),
     }
+
+
+def run(args) -> int:
+    """`sgtm up`."""
+    compose = Path(args.compose) if args.compose else default_compose_file()
     try:
-        launcher = Launcher(args.compose or default_compose_file(), env)
+        env = cell_variables(compose, args.bus, args.cell, args.record)
+        launcher = Launcher(compose, env)
     except ComposeError as e:
         print(f"sgtm up: {e}", file=sys.stderr)
         return 2
     launcher.install_signal_handlers()
-    launcher.say("sgtm up", f"compose {launcher.compose_file}, bus {env['SGTM_BUS']}, cell {env['SGTM_CELL']}, recording to {record}")
+    launcher.say("sgtm up", f"compose {launcher.compose_file}, bus {env['SGTM_BUS']}, cell {env['SGTM_CELL']}, "
+                            f"recording to {env['SGTM_RECORD']}")
     return launcher.up(ready_timeout=args.wait)

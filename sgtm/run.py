@@ -10,7 +10,6 @@ untangled or not, DONE or not, robot and wall time per step, actions, failure mo
 from __future__ import annotations
 
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -27,7 +26,7 @@ def add_parser(sub) -> None:
     p.add_argument("--tier", type=int, default=1, choices=(1, 2, 3), help="knots in series (default 1)")
     p.add_argument("--seed", type=int, default=EVAL_SEED_START, help="world seed (default 1,000,000)")
     p.add_argument("--policy", default="sgtm2", choices=sorted(POLICIES))
-    p.add_argument("--record", default=None, help="MCAP file to record to (default: a new file under runs/)")
+    p.add_argument("--record", default=None, help="MCAP file to record to (default: $SGTM_RECORD, else a new file under runs/)")
     p.add_argument("--rerun", default=None, metavar="FILE.rrd", help="also export the rollout to a rerun file")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--time-limit", type=float, default=900.0, help="robot seconds (default 900: 15 minutes)")
@@ -95,11 +94,10 @@ def print_report(r: m.RolloutReport, out=sys.stdout) -> None:
 
 
 def run(args) -> int:
-    from sgtm.launcher import default_record_path
     from orchestrator.rollout import report_json
     from sgtm.compose import ComposeError
     from sgtm.stack import NEEDED, Stack, StackError, interrupt_on_sigterm, running, start_recorder
-    from services.bus import Bus, BusError, RemoteError, bus_endpoints, default_cell
+    from services.bus import Bus, BusError, RemoteError
 
     if args.seed < 0:
         print("sgtm run: --seed must be >= 0", file=sys.stderr)
@@ -111,12 +109,13 @@ def run(args) -> int:
     except ValueError as e:
         print(f"sgtm run: {e}", file=sys.stderr)
         return 2
-    endpoint = ",".join(bus_endpoints(args.bus))
-    cell = default_cell(args.cell)
     from services.recorder.mcap_sink import free_path
+    from sgtm.launcher import cell_variables
 
+    known = cell_variables(args.compose, args.bus, args.cell, args.record)  # as `sgtm up` takes them
+    endpoint, cell = known["SGTM_BUS"], known["SGTM_CELL"]
     # an existing file is never overwritten: the recording goes beside it (and is reported)
-    record = free_path(os.path.abspath(args.record or default_record_path()))
+    record = free_path(known["SGTM_RECORD"])
     Path(record).parent.mkdir(parents=True, exist_ok=True)
     router, alive = running(endpoint, cell)
     stack = recorder = None

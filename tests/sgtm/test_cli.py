@@ -81,3 +81,24 @@ def test_the_last_resort_names_the_error_and_how_to_see_where(monkeypatch, capsy
     monkeypatch.setenv("SGTM_TRACEBACK", "1")
     with pytest.raises(RuntimeError):
         cli.main(["world"])
+
+
+@pytest.mark.parametrize("argv, files, rc, says", [
+    (["up", "--compose", "missing.yaml"], {}, 2, "sgtm up: missing.yaml: no such compose file"),
+    (["up", "--compose", "bad.yaml"], {"bad.yaml": "services: [\n  a: {\n"}, 2, "sgtm up: bad.yaml: not valid YAML"),
+    (["up"], {".env": "not a line\n"}, 2, ".env:1: want KEY=VALUE"),  # the packaged compose file: ./.env
+    (["up", "--bus", "nonsense"], {}, 1, "sgtm up: BusError: bus endpoint 'nonsense'"),
+    (["run", "--compose", "missing.yaml", "--bus", "tcp/127.0.0.1:{port}"], {}, 2, "sgtm run: missing.yaml: no such compose file"),
+    (["bus", "--bus", "nonsense"], {}, 1, "sgtm bus: BusError: bus endpoint 'nonsense'"),
+])
+def test_a_command_that_fails_says_so_in_one_line_from_any_folder(tmp_path, argv, files, rc, says):
+    from tests.conftest import free_port
+
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    argv = [a.format(port=free_port()) for a in argv]
+    out = subprocess.run([PY, "-m", "sgtm", *argv], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    last = out.stderr.strip().splitlines()[-1]
+    assert out.returncode == rc and "Traceback" not in out.stderr and says in last, out.stderr
+    if argv[0] != "run":  # `sgtm run` says first what it starts
+        assert out.stderr.strip().count("\n") == 0, out.stderr

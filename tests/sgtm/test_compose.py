@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from sgtm.compose import ComposeError, interpolate, load, start_order
-from sgtm.launcher import REPO_ROOT, resolve_command
+from sgtm.launcher import resolve_command
+from tests.conftest import REPO as REPO_ROOT
 
 
 @pytest.mark.parametrize(
@@ -76,14 +79,24 @@ def test_the_packaged_compose_file_is_the_top_level_one():
         "copy compose.yaml to sgtm/data/compose.yaml (it ships in the wheel)"
 
 
-def test_an_installed_package_finds_its_packaged_compose_file(tmp_path, monkeypatch):
+def test_the_compose_file_is_the_option_then_the_current_folders_then_the_packaged_one(tmp_path, monkeypatch):
     import sgtm.launcher as launcher
+    from sgtm.cli import build_parser
 
-    monkeypatch.chdir(tmp_path)  # no ./compose.yaml here ...
-    monkeypatch.setattr(launcher, "REPO_ROOT", tmp_path / "site-packages")  # ... and no source tree
+    monkeypatch.chdir(tmp_path)  # no ./compose.yaml here
     assert launcher.default_compose_file() == launcher.PACKAGED_COMPOSE
+    assert launcher.project_dir(launcher.PACKAGED_COMPOSE) == tmp_path  # the services run here, .env read here
     (tmp_path / "compose.yaml").write_text("services: {}\n")
-    assert launcher.default_compose_file() == tmp_path / "compose.yaml"  # ./compose.yaml first
+    assert launcher.default_compose_file() == tmp_path / "compose.yaml"
+    other = tmp_path / "sub" / "other.yaml"
+    other.parent.mkdir()
+    other.write_text((REPO_ROOT / "compose.yaml").read_text())
+    assert launcher.project_dir(other) == other.parent  # beside a compose file of one's own
+    args = build_parser().parse_args(["up", "--compose", str(other)])
+    assert args.compose == str(other)
+    # the launcher reads the file it is given and runs its services beside it
+    la = launcher.Launcher(other, {"SGTM_BUS": "tcp/127.0.0.1:1", "SGTM_CELL": "c", "SGTM_RECORD": "/tmp/r.mcap"})
+    assert la.cwd == str(other.parent) and la.entries[0].name == "bus"
 
 
 def test_dotenv_is_read_as_docker_compose_reads_it(tmp_path):
@@ -97,28 +110,72 @@ def test_dotenv_is_read_as_docker_compose_reads_it(tmp_path):
         read_dotenv(tmp_path / ".env")
 
 
-def test_interpolation_takes_the_command_line_then_the_shell_then_dotenv_then_the_defaults(tmp_path):
+def test_interpolation_takes_the_command_line_then_the_shell_then_dotenv_then_the_defaults(tmp_path, monkeypatch):
     from sgtm.compose import compose_env
     from sgtm.launcher import Launcher
 
     compose = tmp_path / "compose.yaml"
     compose.write_text((REPO_ROOT / "compose.yaml").read_text())
     (tmp_path / ".env").write_text("MUJOCO_GL=osmesa\nSGTM_TORCH_THREADS=2\nSGTM_CELL=from-dotenv\n")
-    env = compose_env(compose, {"SGTM_CELL": "given"}, shell={"MUJOCO_GL": "glx"})
+    env = compose_env(tmp_path, {"SGTM_CELL": "given"}, shell={"MUJOCO_GL": "glx"})
     assert env["MUJOCO_GL"] == "glx" and env["SGTM_TORCH_THREADS"] == "2" and env["SGTM_CELL"] == "given"
     # the launcher's entries get them: `MUJOCO_GL=osmesa sgtm up` gives the services osmesa
-    import os
-
-    old = os.environ.get("MUJOCO_GL")
-    os.environ["MUJOCO_GL"] = "osmesa"
-    try:
-        (tmp_path / ".env").write_text("SGTM_TORCH_THREADS=2\n")
-        entries = {e.name: e for e in Launcher(compose, {"SGTM_BUS": "tcp/127.0.0.1:1", "SGTM_CELL": "c"}).entries}
-    finally:
-        if old is None:
-            del os.environ["MUJOCO_GL"]
-        else:
-            os.environ["MUJOCO_GL"] = old
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    (tmp_path / ".env").write_text("SGTM_TORCH_THREADS=2\n")
+    entries = {e.name: e for e in Launcher(compose, {"SGTM_BUS": "tcp/127.0.0.1:1", "SGTM_CELL": "c"}).entries}
     assert entries["sensing"].environment["MUJOCO_GL"] == "osmesa"
     assert entries["detection"].environment["SGTM_TORCH_THREADS"] == "2"
     assert entries["motion"].environment["SGTM_CELL"] == "c"
+    monkeypatch.delenv("MUJOCO_GL")
+    assert {e.name: e for e in Launcher(compose, {}).entries}["sensing"].environment["MUJOCO_GL"] == "egl"  # the default
+
+
+def test_the_bus_cell_and_recording_are_the_option_then_the_shell_then_dotenv_then_sgtms_defaults(tmp_path, monkeypatch):
+    from sgtm.launcher import cell_variables
+
+    for k in ("SGTM_BUS", "SGTM_CELL", "SGTM_RECORD"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.chdir(tmp_path)  # the packaged compose file: .env read here
+    v = cell_variables(None, None, None, None)
+    assert v["SGTM_BUS"] == "tcp/127.0.0.1:7447" and v["SGTM_CELL"] == "default"
+    assert Path(v["SGTM_RECORD"]).parent == tmp_path / "runs" and v["SGTM_RECORD"].endswith(".mcap")
+    (tmp_path / ".env").write_text("SGTM_BUS=tcp/127.0.0.1:7500\nSGTM_CELL=lab\nSGTM_RECORD=rec/a.mcap\n")
+    assert cell_variables(None, None, None, None) == {"SGTM_BUS": "tcp/127.0.0.1:7500", "SGTM_CELL": "lab",
+                                                      "SGTM_RECORD": str(tmp_path / "rec" / "a.mcap")}
+    monkeypatch.setenv("SGTM_CELL", "shell")
+    assert cell_variables(None, None, None, None)["SGTM_CELL"] == "shell"
+    assert cell_variables(None, "tcp/127.0.0.1:9", "opt", "/x/b.mcap") == {"SGTM_BUS": "tcp/127.0.0.1:9", "SGTM_CELL": "opt",
+                                                                          "SGTM_RECORD": "/x/b.mcap"}
+    # a compose file of one's own: the .env beside it, not the current folder's
+    (tmp_path / "p").mkdir()
+    (tmp_path / "p" / "c.yaml").write_text("services: {}\n")
+    (tmp_path / "p" / ".env").write_text("SGTM_BUS=tcp/127.0.0.1:7600\n")
+    assert cell_variables(tmp_path / "p" / "c.yaml", None, None, None)["SGTM_BUS"] == "tcp/127.0.0.1:7600"
+
+
+def test_ctrl_c_while_the_launcher_says_a_line_does_not_hang_it(tmp_path):
+    """The signal handler says "stopping" on the main thread, which may be saying a line just
+    then (as right after "services alive"): the lock on the output must let it."""
+    import subprocess
+
+    from tests.conftest import PY, REPO
+
+    (tmp_path / "c.yaml").write_text("services:\n  a: {command: [x]}\n")
+    code = ("import signal, sys\n"
+            "from sgtm.launcher import Launcher\n"
+            "class Out:\n"
+            "    sent = False\n"
+            "    def write(self, s):\n"
+            "        sys.stdout.write(s)\n"
+            "        if not Out.sent:\n"
+            "            Out.sent = True\n"
+            "            signal.raise_signal(signal.SIGINT)  # Ctrl-C in the middle of a line\n"
+            "    def flush(self):\n"
+            "        sys.stdout.flush()\n"
+            f"la = Launcher({str(tmp_path / 'c.yaml')!r}, {{}}, out=Out())\n"
+            "la.install_signal_handlers()\n"
+            "la.say('a', 'a line')\n"
+            "print('stopping' if la.stopping.is_set() else 'not stopping')\n")
+    out = subprocess.run([PY, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.splitlines() == ["a | a line", "sgtm up | SIGINT: stopping all services", "stopping"], out.stdout
