@@ -7,12 +7,15 @@ payload names its own type and a plain `msgpack.unpackb` gives the documented ma
 from __future__ import annotations
 
 import functools
+import math
 import re
 import time
 from typing import Any, TypeVar, Union, get_args
 
 import msgspec
 import numpy as np
+
+from schemas.scan import read_header
 
 T = TypeVar("T")
 
@@ -27,6 +30,10 @@ _ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
 
 # dtypes an Array may carry on the wire, little-endian, so a payload means the same everywhere.
 ARRAY_DTYPES = ("|u1", "|i1", "<u2", "<i2", "<u4", "<i4", "<u8", "<i8", "<f2", "<f4", "<f8", "|b1")
+# The largest Array a payload may declare (a PhoXi frame's depth is 3.2 MB) and its most
+# dimensions: a shape beyond them is refused as it is decoded, before anything is allocated.
+MAX_ARRAY_BYTES = 256 * 1024 * 1024
+MAX_NDIM = 8
 
 
 class SchemaError(ValueError):
@@ -48,9 +55,14 @@ class Array(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def __post_init__(self):
         if self.dtype not in ARRAY_DTYPES:
             raise ValueError(f"dtype {self.dtype!r} is not one of {', '.join(ARRAY_DTYPES)}")
+        if len(self.shape) > MAX_NDIM:
+            raise ValueError(f"{len(self.shape)} dimensions, more than {MAX_NDIM}")
         if any(s < 0 for s in self.shape):
             raise ValueError(f"negative dimension in shape {self.shape}")
-        expected = int(np.prod(self.shape, dtype=np.int64)) * np.dtype(self.dtype).itemsize
+        # in Python ints: a product that overflows int64 must not wrap round to a small one
+        expected = math.prod(self.shape) * np.dtype(self.dtype).itemsize
+        if expected > MAX_ARRAY_BYTES or max(self.shape, default=0) > MAX_ARRAY_BYTES:
+            raise ValueError(f"shape {self.shape[:MAX_NDIM]} {self.dtype} is over the {MAX_ARRAY_BYTES} bytes an Array may hold")
         if len(self.data) != expected:
             raise ValueError(f"{len(self.data)} data bytes for shape {self.shape} {self.dtype}, expected {expected}")
 
@@ -105,6 +117,8 @@ def decode(data: bytes | bytearray | memoryview, t: type[T]) -> T:
         raise SchemaError(type_name(t), field, problem) from None
     except msgspec.DecodeError as e:
         raise SchemaError(type_name(t), "", f"not a MessagePack map ({e})") from None
+    except RecursionError:  # nested deeper than any message, far deeper than its schema
+        raise SchemaError(type_name(t), "", "nested deeper than the decoder's recursion limit") from None
 
 
 class Header(msgspec.Struct):
@@ -116,11 +130,13 @@ class Header(msgspec.Struct):
 
 
 def peek(data: bytes | bytearray | memoryview) -> Header:
-    """The type tag, stamp and request id of a payload; empty fields when it is not a message."""
+    """The type tag, stamp and request id of a payload; never raises. A payload msgspec
+    refuses (truncated, nested too deep, a header field of the wrong type) is walked by
+    `schemas.scan` for the fields it does hold; empty fields when it is not a message."""
     try:
         return _decoder(Header).decode(data)
-    except (msgspec.ValidationError, msgspec.DecodeError):
-        return Header()
+    except (msgspec.ValidationError, msgspec.DecodeError, RecursionError):
+        return Header(**read_header(data))
 
 
 def to_plain(msg: Any, *, arrays: str = "summary") -> Any:
