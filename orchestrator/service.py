@@ -50,6 +50,10 @@ class RolloutServer:
 
     def admit(self, header: codec.Header, payload: bytes) -> m.Message | None:
         if header.type == PING:
+            try:
+                codec.decode(payload, m.Ping)
+            except codec.SchemaError:
+                return None  # the worker answers it as malformed
             with self.lock:
                 text = "idle" if self.running is None else f"busy {self.running.id}"
             return m.Pong(id=header.id, service="orchestrator", text=text, info=self.info)

@@ -19,6 +19,7 @@ import zenoh
 from schemas import codec, keys
 from schemas.messages import ErrorReply, Message, Ping, Pong
 from services.bus import provenance
+from services.bus.replies import ReplyCache
 from services.bus.session import Bus, BusError, default_cell
 
 log = logging.getLogger("sgtm.service")
@@ -34,8 +35,9 @@ class Service:
     """Serves `<service>/req` of one cell: decode, handle, reply on `<service>/rep`.
 
     Requests are handled one at a time, in arrival order, by one worker thread, so a service
-    is deterministic. A payload that does not decode gets an ErrorReply (malformed), a
-    handler that raises gets an ErrorReply (failed); neither stops the service.
+    is deterministic. A payload that does not decode gets an ErrorReply (malformed) when its
+    id can be read, else it is dropped with a log line (there is no one to answer); a handler
+    that raises gets an ErrorReply (failed). Nothing a payload holds stops the service.
     """
 
     def __init__(self, bus: Bus, name: str, handler: Handler, request_type: Any = None, admit: Admit | None = None,
@@ -45,15 +47,21 @@ class Service:
         self.request_type = request_type or keys.type_of(bus.key(name, "req"))
         if self.request_type is None:
             raise ValueError(f"no request type declared for service {name!r} in schemas/keys.py")
-        self.served = 0
-        self._answered: dict[tuple, Message] = {}  # recent replies by request fingerprint (retries)
+        self.served = self.dropped = 0
+        self._answered = ReplyCache()  # recent replies by request fingerprint (retries)
 
-    def handle(self, payload: bytes) -> Message:
-        header = codec.peek(payload)
+    def handle(self, payload: bytes, header: codec.Header | None = None) -> Message | None:
+        """The reply to one request payload; None for a malformed one without a readable id."""
+        header = header or codec.peek(payload)
         try:
             request = codec.decode(payload, self.request_type)
         except codec.SchemaError as e:
-            log.warning("%s: malformed request %r: %s", self.name, header.id, e)
+            if not header.id:
+                self.dropped += 1
+                log.warning("%s: dropped a malformed request of %d bytes with no readable id: %s",
+                            self.name, len(payload), str(e)[:300])
+                return None
+            log.warning("%s: malformed request %r: %s", self.name, header.id[:100], str(e)[:300])
             return ErrorReply(id=header.id, service=self.name, reason=str(e), kind="malformed")
         if isinstance(request, Ping):
             return Pong(id=request.id, service=self.name, text=request.text, info=self.info)
@@ -93,7 +101,11 @@ class Service:
         try:
             for sample in sub:
                 payload = sample.payload.to_bytes()
-                reply = self.admit(codec.peek(payload), payload)
+                try:
+                    reply = self.admit(codec.peek(payload), payload)
+                except Exception:  # the worker answers it (malformed, or its handler's reply)
+                    log.exception("%s: admission failed on a request of %d bytes", self.name, len(payload))
+                    reply = None
                 if reply is None:
                     admitted.put(payload)
                 else:
@@ -103,21 +115,29 @@ class Service:
 
     def _work(self, payloads) -> None:
         for payload in payloads:
-            # a retry (the same bytes: id and stamp) of a request already handled gets the same
-            # reply again, so a motion is executed at most once; the fingerprint is the client
-            # (in the id), the header and a CRC of the bytes (a cryptographic hash of a 2 MB
-            # frame cost 2.4 ms a request). A request without an id is never taken for a retry.
-            h = codec.peek(payload)
-            seen = (h.type, h.id, h.stamp_ns, len(payload), zlib.crc32(payload))
-            reply = self._answered.get(seen) if h.id else None
+            try:
+                self._serve_one(payload)
+            except Exception:  # one request's trouble (publishing its reply) never ends the worker
+                log.exception("%s: serving a request of %d bytes failed", self.name, len(payload))
+
+    def _serve_one(self, payload: bytes) -> None:
+        # a retry (the same bytes: id and stamp) of a request already handled gets the same
+        # reply again, so a motion is executed at most once; the fingerprint is the client
+        # (in the id), the header and a CRC of the bytes (a cryptographic hash of a 2 MB
+        # frame cost 2.4 ms a request). A request without an id is never taken for a retry.
+        h = codec.peek(payload)
+        key = self.bus.key(self.name, "rep")
+        seen = (h.type, h.id, h.stamp_ns, len(payload), zlib.crc32(payload))
+        out = self._answered.get(seen) if h.id else None
+        if out is None:
+            reply = self.handle(payload, h)
             if reply is None:
-                reply = self.handle(payload)
-                if h.id:
-                    self._answered[seen] = reply
-                while len(self._answered) > 64:
-                    self._answered.pop(next(iter(self._answered)))
-            self.bus.publish(self.name, "rep", reply)
-            self.served += 1
+                return
+            _, out = self.bus.encode_for(key, reply)
+            if h.id:
+                self._answered.put(seen, out)
+        self.bus.put(key, out)
+        self.served += 1
 
 
 def add_bus_args(p: argparse.ArgumentParser) -> None:

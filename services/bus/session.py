@@ -180,11 +180,17 @@ class Bus:
     def publish_key(self, key: str, msg: Message) -> Message:
         """Publish `msg` on `key`; SchemaError, before anything is sent, when the key does not
         carry its type or this process does not publish there (schemas/keys.py GRAPH)."""
+        msg, payload = self.encode_for(key, msg)
+        self.put(key, payload)
+        return msg
+
+    def encode_for(self, key: str, msg: Message) -> tuple[Message, bytes]:
+        """`msg` stamped (unless set) and its payload for `key`, checked as `publish_key` does
+        (a service keeps its replies' bytes for retries)."""
         keys.check_publish(self.name, key, msg)
         if not msg.stamp_ns:
             msg = msgspec.structs.replace(msg, stamp_ns=codec.now_ns())
-        self.put(key, codec.encode(msg))
-        return msg
+        return msg, codec.encode(msg)
 
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> Any:
         """Raw subscription; `callback(key, payload)` runs on a Zenoh thread: keep it short."""

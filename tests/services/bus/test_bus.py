@@ -68,13 +68,12 @@ def test_malformed_payload_gets_error_reply_and_service_keeps_serving(echo):
     echo.put(echo.key("echo", "req"), msgpack.packb({"type": "ResetWorld/1", "id": "bad:1", "tier": "one", "seed": 1}))
     assert got.wait(5)
     got.clear()
-    echo.put(echo.key("echo", "req"), b"\xc1\xc1 not msgpack")
-    assert got.wait(5)
-    err1, err2 = replies[:2]
+    echo.put(echo.key("echo", "req"), b"\xc1\xc1 not msgpack")  # no id to answer: dropped
+    assert echo.call("echo", s.ResetWorld(id="", tier=1, seed=4), timeout=5).robot_time_s == 4
+    err1, answered = replies[:2]
     assert isinstance(err1, s.ErrorReply) and err1.kind == "malformed" and err1.id == "bad:1"
     assert "ResetWorld" in err1.reason and "tier" in err1.reason
-    assert isinstance(err2, s.ErrorReply) and err2.kind == "malformed" and err2.id == ""
-    assert echo.call("echo", s.ResetWorld(id="", tier=1, seed=4), timeout=5).robot_time_s == 4
+    assert isinstance(answered, s.PrimitiveResult) and answered.robot_time_s == 4  # nothing came for the garbage
     assert isinstance(echo.call("echo", s.Ping(id="", text="hi"), timeout=5), s.Pong)
 
 
