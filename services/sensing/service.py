@@ -1,7 +1,11 @@
 """`python -m services.sensing --source mujoco|files`: one RGB-D CameraFrame per FrameRequest.
 
 Source `mujoco` renders the latest world state the motion service published (waiting for one
-at least as new as the request's `min_state_seq`); the same state renders the same frame.
+at least as new as the request's `min_state_seq`); the same state renders the same frame. The
+wait is bounded by what motion has published: motion publishes a state before it replies, so
+the state a client asks for is here, or the next one in flight, within milliseconds; a request
+for a state further ahead is refused at once, and the next one is waited for at most `wait_s`
+(5 s), so no request holds sensing's one worker longer.
 Source `files` serves the images of a folder in name order, looping: `*.png`/`*.jpg` with an
 optional depth beside each (`<stem>_depth.npy` in metres, or `<stem>_depth.png` in mm) and the
 camera in `camera.json` ({"fx", "fy", "cx", "cy", "world_from_camera": 4x4}).
@@ -17,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas import decode
 from schemas import messages as m
 from services.bus import Bus, run_service
 from services.sensing.frames import frame_message
@@ -26,7 +29,7 @@ log = logging.getLogger("sgtm.sensing")
 
 
 class SimSensing:
-    def __init__(self, bus: Bus, width: int | None, height: int | None, camera: str = "phoxi", wait_s: float = 10.0):
+    def __init__(self, bus: Bus, width: int | None, height: int | None, camera: str = "phoxi", wait_s: float = 5.0):
         from services.world.world import World
 
         self.world = World()
@@ -36,10 +39,9 @@ class SimSensing:
         self.latest: m.SimState | None = None
         self.cv = threading.Condition()
         self.seq = 0
-        bus.subscribe(bus.key("motion", "state"), self._on_state)
+        bus.subscribe_typed("motion", "state", self._on_state)  # a payload that does not decode is logged, dropped
 
-    def _on_state(self, _key: str, payload: bytes) -> None:
-        state = decode(payload, m.SimState)
+    def _on_state(self, state: m.SimState) -> None:
         with self.cv:
             if self.latest is None or state.seq >= self.latest.seq:
                 self.latest = state
@@ -47,6 +49,10 @@ class SimSensing:
 
     def __call__(self, req: m.FrameRequest) -> m.CameraFrame:
         with self.cv:
+            newest = self.latest.seq if self.latest is not None else 0
+            if req.min_state_seq > newest + 1:  # not even in flight: waiting would only hold the worker
+                raise ValueError(f"no world state >= {req.min_state_seq} is coming: motion has published up to "
+                                 f"{newest or 'none yet'} (a client asks for the state_seq of a motion's reply)")
             ok = self.cv.wait_for(lambda: self.latest is not None and self.latest.seq >= req.min_state_seq, self.wait_s)
             state = self.latest
         if not ok:
