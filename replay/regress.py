@@ -50,7 +50,10 @@ def cases(path: str, services=PERCEPTION) -> list[Case]:
         p = keys.parse(r.key)
         if p is None or p[1] not in services or p[2] not in ("req", "rep"):
             continue
-        msg = codec.decode(r.data, AnyMessage)
+        try:
+            msg = codec.decode(r.data, AnyMessage)
+        except codec.SchemaError:  # a malformed payload the recorder kept: nothing to replay
+            continue
         k = (p[0], p[1], getattr(msg, "id", ""))
         if p[2] == "req":
             if type(msg).__name__ == "Ping":

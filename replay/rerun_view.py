@@ -78,7 +78,10 @@ def export(path: str, out: str, cell: str | None = None) -> dict:
         if p is None or p[0] != cell:
             continue
         service = p[1]
-        msg = codec.decode(r.data, AnyMessage)
+        try:
+            msg = codec.decode(r.data, AnyMessage)
+        except codec.SchemaError:  # a malformed payload the recorder kept: nothing to show
+            continue
         stream.set_time("log_time", timestamp=r.log_time_ns * 1e-9)
         stream.set_time("step", sequence=step)
         name = type(msg).__name__

@@ -2,7 +2,9 @@
 
 Log time is the receive time, publish time the sender's `stamp_ns` (else Zenoh's timestamp).
 The file is finished cleanly on SIGINT/SIGTERM; chunks reach the disk at least every second,
-so a SIGKILL loses at most the last second, and `sgtm replay` still reads the file.
+so a SIGKILL loses at most the last second, and `sgtm replay` still reads the file. Every
+payload is kept raw on its key, one that does not decode too (`sgtm replay cat` shows its
+error and size).
 """
 
 from __future__ import annotations
@@ -84,6 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     last_sample = [time.monotonic()]
 
     def on_sample(sample: zenoh.Sample) -> None:
+        # every payload is written as it came, on its key, decodable or not (peek never
+        # raises): a recording holds what was sent, the malformed payload that hurt included
         log_time = time.time_ns()
         last_sample[0] = time.monotonic()
         payload = sample.payload.to_bytes()
@@ -92,7 +96,10 @@ def main(argv: list[str] | None = None) -> int:
             stamp = sample.timestamp.get_time_as_ntp64().as_nanos()
         key = str(sample.key_expr)
         sink.write(key, payload, log_time, stamp or log_time)
-        rollout_metadata(sink, key, payload)
+        try:
+            rollout_metadata(sink, key, payload)
+        except Exception:
+            log.exception("no rollout metadata from a payload of %d bytes on %s", len(payload), key)
 
     for k in args.keys:
         bus.subscribe_samples(k, on_sample)
