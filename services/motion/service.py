@@ -4,12 +4,23 @@ Backend `mujoco` owns the simulated world: after each command it publishes the w
 on `motion/state` (what sensing renders) and the ground truth on `motion/truth` (evaluation
 only), before it replies, so a frame asked for after the reply shows the new state.
 Backend `yumi` drives a real ABB YuMi; it is not part of this build.
+
+A command during which the physics blows up (services/world/world.py `Unstable`: a MuJoCo
+bad-state warning, a non-finite or absurd velocity) is answered with an ErrorReply (failed),
+so the rollout ends as a system failure (D); the world's state is invalid from then on: it is
+never published (no frame, no ground truth of it) and every command but a ResetWorld is
+answered failed until a reset succeeds.
+
+Tests force a blow-up with SGTM_TEST_BLOWUP=N[:V]: at the Nth command (the ResetWorlds
+counted), V m/s (default 1e12, past MuJoCo's own limit) are added to every cable velocity at
+the next physics step.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import os
 import threading
 import time
 import zlib
@@ -42,6 +53,9 @@ class SimMotion:
         self.seq = 0  # every state published, for FrameRequest.min_state_seq
         self.since_reset = 0  # states since the last reset: the scene's look depends on it, not on seq
         self.tier, self.seed = tier, seed
+        self.invalid = ""  # why the world's state is invalid (a blow-up), "" while it is valid
+        self.commands = 0
+        self.blowup = _blowup(os.environ.get("SGTM_TEST_BLOWUP", ""))
         self.world.reset(tier, seed)
         self.publish_state()
 
@@ -84,6 +98,7 @@ class SimMotion:
 
     def __call__(self, cmd: m.Message) -> m.PrimitiveResult:
         from services.motion.primitives import execute
+        from services.world.world import Unstable
 
         tag = cmd.__struct_config__.tag
         with self.lock:
@@ -92,11 +107,24 @@ class SimMotion:
                 return m.PrimitiveResult(id=cmd.id, primitive=tag, status="error", state_seq=self.seq,
                                          reason=f"halted: emergency stop in force ({s.reason or 'no reason given'}; "
                                                 f"`sgtm stop --release` releases it)")
+            if self.invalid and not isinstance(cmd, m.ResetWorld):
+                raise WorldInvalid(f"the world's state is invalid since a blow-up ({self.invalid}); "
+                                   f"only a ResetWorld is served")
             self.moving = True
         try:
+            self.commands += 1
+            if self.blowup and self.commands == self.blowup[0]:
+                self.world.kick = self.blowup[1]
             if isinstance(cmd, m.ResetWorld):
                 self.tier, self.seed, self.since_reset = cmd.tier, cmd.seed, 0
             result = execute(self.world, cmd)
+            self.world.check_stable()  # what a command left, stepped or not
+            if isinstance(cmd, m.ResetWorld) and result.status == "ok":
+                self.invalid = ""
+        except Unstable as e:  # nothing of this state goes out: the reply says failed (D)
+            self.invalid = str(e)
+            log.error("%s %s: %s; the world is invalid until a ResetWorld", cmd.id, tag, e)
+            raise
         finally:
             with self.lock:
                 self.moving = False
@@ -107,6 +135,18 @@ class SimMotion:
                  f" ({result.reason})" if result.reason else "")
         seq = self.publish_state()  # what the arms left, halted or not
         return msgspec.structs.replace(result, state_seq=seq)
+
+
+class WorldInvalid(RuntimeError):
+    """A command to a world whose state blew up and was not reset since."""
+
+
+def _blowup(spec: str) -> tuple[int, float] | None:
+    """SGTM_TEST_BLOWUP's "N[:V]" as (N, V)."""
+    if not spec:
+        return None
+    n, _, v = spec.partition(":")
+    return int(n), float(v or 1e12)
 
 
 def add_args(p: argparse.ArgumentParser) -> None:

@@ -26,6 +26,11 @@ APPROACH_SPEED = 0.15       # m/s for that last vertical approach
 RELEASE_TIME = 0.1          # s the jaws take to open
 LIFT_SPEED = 0.5            # m/s, the person raising the endpoints in the initial state
 LIFT_MAX = 0.80             # m above the table, as high as a person lifts
+MAX_SANE_SPEED = 100.0      # m/s: nothing in the cell moves a cable vertex this fast; faster has blown up
+# MuJoCo's warnings that the state went bad (NaN, Inf or huge qpos, qvel, qacc); each comes
+# with MuJoCo resetting the data to the model's rest pose, which for the cable is a straight line
+BAD_STATE_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
+                      mujoco.mjtWarning.mjWARN_BADQACC)
 
 MODE_OPEN, MODE_PINCH, MODE_CAGE = 0, 1, 2
 MODE_NAMES = {MODE_OPEN: "open", MODE_PINCH: "pinch", MODE_CAGE: "cage"}
@@ -38,6 +43,12 @@ class Halted(RuntimeError):
 
 class Unreachable(ValueError):
     """A gripper target outside the arm's reach or speed limits."""
+
+
+class Unstable(RuntimeError):
+    """The physics went numerically unstable (a MuJoCo bad-state warning, a non-finite or
+    absurd state): the world no longer holds the cable's state, whatever it shows, until a
+    reset."""
 
 
 @dataclass
@@ -98,6 +109,7 @@ class World:
         self.walls_pushed = np.zeros(2, bool)
         self.info: ResetInfo | None = None
         self.halt = threading.Event()  # set by an emergency stop (services/motion): step() raises Halted
+        self.kick = 0.0  # fault injection (tests): m/s added to every cable velocity at the next step
         self._park_all()
         mujoco.mj_forward(m, self.data)
 
@@ -124,20 +136,42 @@ class World:
 
     def step(self, n: int = 1):
         """Advance n physics steps; raises Halted, before any step, once `halt` is set (an
-        emergency stop is looked at every HALT_CHECK_STEPS steps)."""
+        emergency stop is looked at every HALT_CHECK_STEPS steps), and Unstable as soon as
+        the physics blows up (looked at after every call of mj_step)."""
+        bad0 = self._bad_warnings()
+        if self.kick:
+            self.data.qvel[:] += self.kick
+            self.kick = 0.0
         if not (self.ring_seg >= 0).any():
             for k in range(0, int(n), HALT_CHECK_STEPS):
                 if self.halt.is_set():
                     raise Halted("emergency stop")
                 mujoco.mj_step(self.model, self.data, nstep=min(HALT_CHECK_STEPS, int(n) - k))
+                self.check_stable(bad0)
             return
         for k in range(int(n)):
             if k % HALT_CHECK_STEPS == 0 and self.halt.is_set():
                 raise Halted("emergency stop")
             self._ring_forces()
             mujoco.mj_step(self.model, self.data)
+            self.check_stable(bad0)
         if not (self.ring_seg >= 0).any():
             self._clear_ring_forces()
+
+    def _bad_warnings(self) -> list[int]:
+        return [self.data.warning[w].number for w in BAD_STATE_WARNINGS]
+
+    def check_stable(self, bad0: list[int] | None = None) -> None:
+        """Raise Unstable when MuJoCo warned of a bad state since `bad0` (its counts before),
+        or a cable velocity is not finite or over MAX_SANE_SPEED."""
+        if bad0 is not None and (bad := self._bad_warnings()) != bad0:
+            what = ", ".join(w.name for w, a, b in zip(BAD_STATE_WARNINGS, bad0, bad) if a != b)
+            raise Unstable(f"the physics went unstable ({what}: NaN, Inf or a huge value; MuJoCo reset its data) "
+                           f"at t = {self.sim_time:.3f} s")
+        v = float(np.abs(self.data.qvel).max(initial=0.0))
+        if not v <= MAX_SANE_SPEED:  # NaN too
+            raise Unstable(f"the physics went unstable: a cable vertex moves at {v:.3g} m/s (over "
+                           f"{MAX_SANE_SPEED:g}) at t = {self.sim_time:.3f} s")
 
     # --- the cage's rings ---------------------------------------------------------------
     def _ring_centres(self, a: int) -> np.ndarray:
