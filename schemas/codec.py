@@ -136,7 +136,11 @@ def peek(data: bytes | bytearray | memoryview) -> Header:
     try:
         return _decoder(Header).decode(data)
     except (msgspec.ValidationError, msgspec.DecodeError, RecursionError):
+        pass
+    try:
         return Header(**read_header(data))
+    except Exception:  # a bug in the walk must not become a crash of the caller
+        return Header()
 
 
 def to_plain(msg: Any, *, arrays: str = "summary") -> Any:

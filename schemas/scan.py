@@ -71,6 +71,8 @@ def skip(data: bytes, i: int, budget: list[int]) -> int:
 
 def _scalar(data: bytes, i: int) -> str | int | None:
     """The str or int at `i`, None for any other value (or one cut short)."""
+    if i >= len(data):
+        return None
     b = data[i]
     try:
         if 0xA0 <= b <= 0xBF or b in (0xD9, 0xDA, 0xDB):
@@ -103,7 +105,7 @@ def read_header(data: bytes | bytearray | memoryview) -> dict[str, str | int]:
         for _ in range(children // 2):
             key = _scalar(data, i)
             i = skip(data, i, budget)
-            value = _scalar(data, i) if i < len(data) else None
+            value = _scalar(data, i)
             if key in HEADER_FIELDS and key not in found and isinstance(value, int if key == "stamp_ns" else str):
                 found[key] = value
             i = skip(data, i, budget)
