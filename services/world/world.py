@@ -6,6 +6,7 @@ returns the simulated seconds it took. The motion primitives (services/motion) b
 """
 from __future__ import annotations
 
+import logging
 import threading
 from dataclasses import dataclass, field
 
@@ -18,6 +19,11 @@ from . import model as world_model
 from services.robot import safety
 
 from .reach import DEFAULT_SPEED, arm_index, reachable
+
+log = logging.getLogger("sgtm.world")
+# MuJoCo's warnings (a blow-up's "Nan, Inf or huge value") into the process's log, not into a
+# MUJOCO_LOG.TXT in whatever folder the process runs in
+mujoco.set_mju_user_warning(lambda msg: log.warning("MuJoCo: %s", msg))
 
 HALT_CHECK_STEPS = 25      # physics steps between looks at an emergency stop (~2-5 ms of wall time)
 GRASP_TOLERANCE = 0.006     # a grasp farther than this from the cable centre line misses
