@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import random
 import re
 import shutil
 import signal
@@ -14,9 +15,11 @@ import time
 
 import pytest
 
+import schemas as s
 from replay.reader import Recording
 from services.bus import Bus
 from tests.conftest import PY, REPO, spawn, stop, wait_until
+from tests.malformed import make
 
 RERUN = shutil.which("rerun") or os.path.join(os.path.dirname(PY), "rerun")
 
@@ -233,3 +236,26 @@ def test_launcher_restarts_a_dead_service_per_policy(endpoint, tmp_path):
     finally:
         if up.p.poll() is None:
             up.p.kill()
+
+
+def test_payloads_that_do_not_decode_are_kept_raw_on_their_key(router, tmp_path):
+    """What nearly killed a service is in the recording: nesting thousands deep, a cut, bytes
+    that are no MessagePack, on a declared key and on one no schema knows; the recorder goes on."""
+    mcap = str(tmp_path / "bad.mcap")
+    rec = spawn([PY, "-m", "sgtm", "record", "--out", mcap, "--cell", "bad"], endpoint=router)
+    r = random.Random(3)
+    sent = [("sgtm/bad/detection/req", make(r, "detection", "bad:1", "deep-array").data),
+            ("sgtm/bad/motion/req", b"\x83\xa4type" + b"\x91" * 5000),
+            ("sgtm/bad/tracing/req", make(r, "tracing", "bad:2", "cut").data),
+            ("sgtm/bad/sensing/req", b"\xc1\xc1 no msgpack"),
+            ("sgtm/bad/nobody/knows", b"\x81\xa1k" * 5000 + b"\xc0"),
+            ("sgtm/bad/sensing/req", s.encode(s.FrameRequest(id="good:1")))]
+    with Bus(router, cell="bad", name="w") as bus:
+        bus.wait_for(["recorder"], timeout=20)
+        for key, payload in sent:
+            bus.put(key, payload)
+        time.sleep(1.0)
+        assert "recorder" in bus.alive()
+    assert stop(rec) is not None and rec.returncode == 0
+    got = [(x.key, x.data) for x in Recording(mcap)]
+    assert got == sent
