@@ -27,10 +27,11 @@ def test_the_cache_keeps_the_newest_within_count_and_bytes():
 
 
 def rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise AssertionError("no VmRSS")
+    """Resident memory of a process without its shared memory (Zenoh maps 16 MB segments of
+    /dev/shm when a peer on the same host sends through them: not the process's own)."""
+    kb = {k: int(v.split()[0]) for k, v in (ln.split(":", 1) for ln in Path(f"/proc/{pid}/status").read_text().splitlines())
+          if k in ("VmRSS", "RssShmem")}
+    return (kb["VmRSS"] - kb.get("RssShmem", 0)) / 1024
 
 
 @pytest.fixture
