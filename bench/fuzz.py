@@ -80,8 +80,8 @@ def fuzz(bus: Bus, proc, service: str, count: int, seed: int) -> dict:
     expected: set[str] = set()
     sentinels: set[str] = set()
     row = {"service": service, "payloads": 0, "crashes": 0, "drops": 0}
-    # a process's first big message sets up Zenoh's buffers for it: a 1 MB Ping first, so the
-    # growth measured is the fuzzing's
+    # a process's first message over 64 KB grows it by some 12 MB once (Zenoh's buffers): a
+    # 1 MB Ping first, so the growth measured is the fuzzing's
     bus.call(service, m.Ping(id="", text="x" * 1_000_000), timeout=60)
     row["rss_before"] = rss_mb(proc.pid)
     t0 = time.monotonic()
