@@ -40,7 +40,8 @@ def test_a_length_declared_past_the_end_is_malformed_at_once(head):
     with pytest.raises(s.SchemaError) as e:
         s.decode(payload, REQUEST)
     assert s.peek(payload).id == "q:1"
-    assert time.perf_counter() - t0 < 0.5 and "zz" in str(e.value) or "truncated" in str(e.value)
+    assert time.perf_counter() - t0 < 0.5
+    assert "zz" in str(e.value) or "truncated" in str(e.value)
 
 
 def test_a_cut_payload_keeps_its_id_when_the_cut_is_after_it():
@@ -75,9 +76,11 @@ def test_an_array_declaring_a_huge_shape_is_refused_before_anything_is_allocated
     assert "shape" in str(e.value) or "dimension" in str(e.value)
 
 
-def test_the_largest_array_allowed_still_decodes():
+def test_the_largest_array_allowed_still_decodes(monkeypatch):
+    monkeypatch.setattr(codec, "MAX_ARRAY_BYTES", 4096)  # the bound as it is, without 256 MB of test data
     n = codec.MAX_ARRAY_BYTES
-    a = s.decode(msgpack.packb({"dtype": "|u1", "shape": [n], "data": bytes(n)}), s.Array)
-    assert a.numpy().shape == (n,)
-    with pytest.raises(s.SchemaError):
-        s.decode(msgpack.packb({"dtype": "|u1", "shape": [n + 1], "data": bytes(n + 1)}), s.Array)
+    a = s.decode(msgpack.packb({"dtype": "<u2", "shape": [n // 2], "data": bytes(n)}), s.Array)
+    assert a.numpy().shape == (n // 2,)
+    with pytest.raises(s.SchemaError) as e:
+        s.decode(msgpack.packb({"dtype": "<u2", "shape": [n // 2 + 1], "data": bytes(n + 2)}), s.Array)
+    assert "over the 4096 bytes" in str(e.value)
