@@ -53,12 +53,18 @@ def cases(path: str, services=PERCEPTION) -> list[Case]:
     for r in rec:
         p = keys.parse(r.key)
         if p is not None and p[1:] == ("sensing", "rep") and codec.peek(r.data).type == "CameraFrame/1":
-            f = codec.decode(r.data, m.CameraFrame)
+            try:
+                f = codec.decode(r.data, m.CameraFrame)
+            except codec.SchemaError:
+                continue
             frames[(p[0], f.seq, f.digest)] = f
             continue
         if p is None or p[1] not in services or p[2] not in ("req", "rep"):
             continue
-        msg = codec.decode(r.data, AnyMessage)
+        try:
+            msg = codec.decode(r.data, AnyMessage)
+        except codec.SchemaError:  # a malformed payload the recorder kept: nothing to replay
+            continue
         if isinstance(getattr(msg, "frame", None), m.FrameRef):
             inline = frames.get((p[0], msg.frame.seq, msg.frame.digest))
             msg = msgspec.structs.replace(msg, frame=inline) if inline is not None else msg
