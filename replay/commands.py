@@ -1,4 +1,5 @@
-"""`sgtm replay info | cat | play`: look into a recording and play it back on the bus."""
+"""`sgtm replay info | cat | play | regress | view | export`: look into a recording, play it back on the
+bus, re-run its perception, show it in rerun or export it for Foxglove."""
 
 from __future__ import annotations
 
@@ -171,6 +172,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     pv.add_argument("--out", required=True, help="the .rrd file to write")
     pv.add_argument("--cell", default=None, help="the cell to show when the recording holds several")
 
+    pe = rs.add_parser("export", help="export a recorded rollout for another tool: Foxglove (MCAP with Foxglove's schemas)")
+    pe.add_argument("file")
+    pe.add_argument("--foxglove", required=True, metavar="OUT.mcap",
+                    help="write images, depth, calibration, annotations and logs in Foxglove's schemas (protobuf)")
+    pe.add_argument("--cell", default=None, help="the cell to export when the recording holds several")
+    pe.add_argument("--force", action="store_true", help="overwrite the output if it exists")
+
 
 def run(args: argparse.Namespace) -> int:
     try:
@@ -194,6 +202,10 @@ def run(args: argparse.Namespace) -> int:
             from replay import rerun_view
 
             return rerun_view.main(args)
+        if args.replay_cmd == "export":
+            from replay import foxglove
+
+            return foxglove.main(args)
     except RecordingError as e:
         print(f"sgtm replay: {e}", file=sys.stderr)
         return 2

@@ -53,19 +53,25 @@ def cells_of(path: str) -> list[str]:
     return sorted({p[0] for r in Recording(path) if (p := keys.parse(r.key))})
 
 
-def export(path: str, out: str, cell: str | None = None) -> dict:
-    """Write `out` (.rrd); returns counts of what was logged."""
-    import rerun as rr
-
+def choose_cell(path: str, cell: str | None) -> str:
+    """The cell to show: the one asked for, or the recording's only one."""
     cells = cells_of(path)
     if not cells:
         raise RecordingError(f"{path}: no sgtm messages")
     if cell is None:
         if len(cells) > 1:
             raise RecordingError(f"{path} holds cells {', '.join(cells)}; choose one with --cell")
-        cell = cells[0]
-    elif cell not in cells:
+        return cells[0]
+    if cell not in cells:
         raise RecordingError(f"{path} has no cell {cell!r} (it has {', '.join(cells)})")
+    return cell
+
+
+def export(path: str, out: str, cell: str | None = None) -> dict:
+    """Write `out` (.rrd); returns counts of what was logged."""
+    import rerun as rr
+
+    cell = choose_cell(path, cell)
     rec = Recording(path)
     warn_if_cut(rec)
     stream = rr.RecordingStream(application_id="sgtm", recording_id=f"{path}:{cell}")
