@@ -114,8 +114,12 @@ class _Writer:
         return key
 
     def frame_for(self, request_id: str, seq: int | None = None) -> tuple[int, str] | None:
-        key = self.request_frame.get(request_id) or (self.by_seq.get(seq) if seq is not None else None)
-        if key is None:  # recorded without its frame (the recorder started late): nothing to draw on
+        if request_id in self.request_frame:  # the frame its request named, by seq and digest
+            key = self.request_frame[request_id]
+        else:
+            key = self.by_seq.get(seq) if seq is not None else None
+        if key not in self.frames:  # recorded without its frame (the recorder started late): nothing to draw on
+            key = None
             self.counts["unmatched"] += 1
         return key
 
