@@ -139,7 +139,7 @@ def play(path: str, bus_arg: str | None, rate: float | None, key: str | list[str
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("replay", help="inspect, play back, regression-test and view recordings")
+    p = sub.add_parser("replay", help="inspect, play back, regression-test, view and export recordings")
     rs = p.add_subparsers(dest="replay_cmd", required=True)
 
     pi = rs.add_parser("info", help="keys, types, counts and time span of a recording")
