@@ -225,18 +225,19 @@ class _Writer:
 
 def export(path: str, out: str, cell: str | None = None, force: bool = False) -> dict[str, int]:
     """Write `out` (MCAP, Foxglove schemas); returns the messages written per topic name."""
+    rec = Recording(path)
     if os.path.exists(out) and not force:
         raise RecordingError(f"{out} exists (--force to overwrite)")
     if not os.path.isdir(os.path.dirname(os.path.abspath(out))):
         raise RecordingError(f"{out}: no such directory")
     if os.path.exists(out) and os.path.samefile(path, out):
         raise RecordingError(f"{out} is the input")
-    rec = Recording(path)
     cell = choose_cell(path, cell)
     foxglove, _, _ = _fg()
     context = foxglove.Context()  # channels of its own: several exports in one process do not mix
     part = out + ".part"  # a failed export leaves no half file under the output's name
     writer = foxglove.open_mcap(part, allow_overwrite=True, context=context)
+    done = False
     try:
         w = _Writer(context)
         for name, meta in rec.read_metadata().items():
@@ -251,12 +252,13 @@ def export(path: str, out: str, cell: str | None = None, force: bool = False) ->
             except codec.SchemaError:  # a malformed payload the recorder kept: nothing to show
                 continue
             w.record(p[1], msg, r.log_time_ns)
+        done = True
+    finally:
         writer.close()
-        os.replace(part, out)
-    except BaseException:
-        writer.close()
-        os.remove(part)
-        raise
+        if done:
+            os.replace(part, out)
+        elif os.path.exists(part):
+            os.remove(part)
     warn_if_cut(rec)
     return w.counts
 
@@ -267,6 +269,6 @@ def main(args) -> int:
     except (RecordingError, OSError) as e:
         print(f"sgtm replay export: {e}", file=sys.stderr)
         return 2
-    shown = ", ".join(f"{v} {TOPICS.get(k, k)}" for k, v in counts.items() if v)
+    shown = ", ".join(f"{v} {TOPICS.get(k, 'results without their frame')}" for k, v in counts.items() if v)
     print(f"wrote {args.foxglove}: {shown} (open it in Foxglove: Open local file)")
     return 0

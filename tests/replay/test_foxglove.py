@@ -45,7 +45,7 @@ def decoded(path) -> dict[str, list]:
     against its channel's schema: protobuf, Foxglove's, no byte the schema does not account for."""
     out: dict[str, list] = {}
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
         n = 0
         for schema, channel, msg, pb in reader.iter_decoded_messages():
             assert channel.message_encoding == "protobuf" and schema.encoding == "protobuf", channel.topic
@@ -236,3 +236,16 @@ def test_an_existing_output_is_kept_unless_forced(tmp_path):
     p = run_export(FIXTURE, "--foxglove", out, "--force")
     assert p.returncode == 0, p.stderr[-2000:]
     assert len(decoded(out)["/camera/rgb"]) == 1
+
+
+def test_an_export_that_fails_midway_leaves_no_file(tmp_path, monkeypatch):
+    out = tmp_path / "out.mcap"
+
+    def boom(self, service, msg, ns):
+        if isinstance(msg, m.DetectResult):
+            raise RuntimeError("boom")
+
+    monkeypatch.setattr(foxglove._Writer, "record", boom)
+    with pytest.raises(RuntimeError, match="boom"):
+        foxglove.export(str(FIXTURE), str(out))
+    assert list(tmp_path.iterdir()) == []
