@@ -104,11 +104,12 @@ def check_export(src: list[tuple[int, object]], got: dict[str, list]) -> None:
     assert len(got["/camera/detections"]) == len(dets)
     for (t, r), (lt, ann) in zip(dets, got["/camera/detections"]):
         boxes = r.boxes + r.possible_knots
+        labels = [f"{b.cls} {b.score:.3f}" for b in r.boxes] + [f"possible knot {b.score:.2f}" for b in r.possible_knots]
         assert lt == t and len(ann.points) == len(ann.texts) == len(boxes) > 0
-        for b, p, txt in zip(boxes, ann.points, ann.texts):
+        assert [x.text for x in ann.texts] == labels
+        for b, p in zip(boxes, ann.points):
             x0, y0, x1, y1 = b.box
             assert p.type == LOOP and [(q.x, q.y) for q in p.points] == [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
-            assert f"{b.score:.2f}" in txt.text and (b.cls in txt.text)
             assert ns(p.timestamp) == ns(ann.timestamp) == frame_ts[req_frame[r.id]]
     seen: Counter = Counter()  # the traces message of a frame holds all its traces so far
     assert len(got["/camera/traces"]) == len(traces)
