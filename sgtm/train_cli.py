@@ -50,6 +50,8 @@ def add_detection(p: argparse.ArgumentParser) -> None:
                    help="move the knot score's calibrated step to P down to the lowest raw score of a true kept box at "
                         "which P of the kept boxes at or above it are true on the held-out frames (what the 0.99 "
                         "threshold means; isotonic alone steps where the local rate reaches P); below it the curve is kept")
+    p.add_argument("--cumulative-classes", default="knot", metavar="CLS[,CLS]",
+                   help="the classes --cumulative-at moves (default knot; the PhoXi's weights: knot,endpoint)")
     p.add_argument("--add-stage", type=int, default=0, metavar="WIDTH",
                    help="grow the --init network by one stage of WIDTH channels at twice its deepest stride before "
                         "training (its lateral starts at zero: the same answers until trained; the shipped weights "

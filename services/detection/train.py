@@ -270,12 +270,14 @@ def scored_boxes(preds, val, cls: str) -> tuple[np.ndarray, np.ndarray]:
     return np.array(raw, float), np.array(y, bool)
 
 
-def calibrate(model, val, kept: bool = False, cumulative_at: float | None = None) -> tuple[detection_model.Calibration, dict]:
+def calibrate(model, val, kept: bool = False, cumulative_at: float | None = None,
+              cumulative_classes: tuple[str, ...] = ("knot",)) -> tuple[detection_model.Calibration, dict]:
     """Isotonic P(true | raw) per class, on every peak or (`kept`) the boxes the service keeps.
-    With `cumulative_at` p, the knot curve's step to p is then moved down to where p of the
-    kept boxes at or above it are true: what "of the boxes scored p or more, p are true" means
-    (isotonic steps at the raw score where the *local* rate reaches p, far higher). Endpoints
-    keep the isotonic step: they meet their recall on it, and the policy was tuned on it."""
+    With `cumulative_at` p, the curve's step to p of each of `cumulative_classes` is then moved
+    down to where p of the kept boxes at or above it are true: what "of the boxes scored p or
+    more, p are true" means (isotonic steps at the raw score where the *local* rate reaches p,
+    far higher). By default endpoints keep the isotonic step (the first camera's weights met
+    their recall on it); the PhoXi's weights move both (docs/training.md)."""
     peaks = predict_raw(model, val)
     kept_preds = kept_only(peaks, val) if kept or cumulative_at is not None else None
     preds = kept_preds if kept else peaks
@@ -286,10 +288,11 @@ def calibrate(model, val, kept: bool = False, cumulative_at: float | None = None
             calib.knots[cls] = isotonic(raw, y)
     steps = {}
     if cumulative_at is not None:
-        at = lowest_raw_at_precision(*scored_boxes(kept_preds, val, "knot"), cumulative_at) if "knot" in calib.knots else None
-        if at is not None:  # endpoints keep the isotonic step
-            calib.knots["knot"] = with_step_at(calib.knots["knot"], at, cumulative_at)
-            steps["knot"] = round(at, 6)
+        for cls in cumulative_classes:
+            at = lowest_raw_at_precision(*scored_boxes(kept_preds, val, cls), cumulative_at) if cls in calib.knots else None
+            if at is not None:
+                calib.knots[cls] = with_step_at(calib.knots[cls], at, cumulative_at)
+                steps[cls] = round(at, 6)
         preds = kept_preds  # the boxes the service gives: measure on them
     cal_preds = [[(c, b, float(calib(c, np.array([r]))[0])) for c, b, r in p] for p in preds]
     return calib, {**evaluate(cal_preds, val, 0.99), **({"cumulative_steps_at_raw": steps} if steps else {})}
@@ -301,11 +304,14 @@ def calibrate(model, val, kept: bool = False, cumulative_at: float | None = None
 def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: int, batch: int, crop: int, lr: float, seed: int,
           threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), calibrate_on: str = "all",
           calibrate_kept: bool = False, add_stage: int = 0, add_blocks: tuple[int, ...] = (),
-          height_ref: str | None = None, cumulative_at: float | None = None, resume: bool = False, log=print) -> dict:
+          height_ref: str | None = None, cumulative_at: float | None = None, resume: bool = False, log=print,
+          cumulative_classes: tuple[str, ...] = ("knot",)) -> dict:
     """Train (or, with `steps` 0 and `init`, calibrate again) and save the weights to `out`.
     A checkpoint is kept beside `out` every CHECKPOINT_EVERY steps; `resume` goes on from it
     (the same options give the same weights as an uninterrupted run)."""
     check_precision(cumulative_at)
+    if unknown := set(cumulative_classes) - set(detection_model.CLASSES):
+        raise ValueError(f"--cumulative-classes: {', '.join(sorted(unknown))} is not a class ({', '.join(detection_model.CLASSES)})")
     set_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -352,11 +358,12 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     cal_s = val_s if calibrate_on == "all" else [s for s in val_s if s.get("after") != "rollout"]
     if not cal_s:
         raise FileNotFoundError(f"no held-out frames to calibrate on ({calibrate_on})")
-    calib, at99 = calibrate(model, cal_s, calibrate_kept, cumulative_at)
+    calib, at99 = calibrate(model, cal_s, calibrate_kept, cumulative_at, tuple(cumulative_classes))
     meta = {"init": init, "train_frames": len(train_s), "val_frames": len(val_s), "steps": steps, "batch": batch, "crop": crop,
             "seed": seed, "seconds": round(time.time() - t0), "val_at_0.99": at99, "data": data, "val": val,
             "hold_out": list(hold_out), "calibrated_on": calibrate_on, "calibration_frames": len(cal_s),
-            "calibrated_on_kept_boxes": calibrate_kept, "cumulative_at": cumulative_at, "added_stage": add_stage or None,
+            "calibrated_on_kept_boxes": calibrate_kept, "cumulative_at": cumulative_at,
+            "cumulative_classes": list(cumulative_classes) if cumulative_at is not None else None, "added_stage": add_stage or None,
             "added_blocks": list(add_blocks) or None, "widths": list(model.cfg.widths), "depths": list(model.cfg.depths),
             "height_ref": model.cfg.height_ref, "mm_per_px": model.cfg.mm_per_px}
     if init and not steps:  # calibrated again: keep how the weights were trained
@@ -376,7 +383,8 @@ def run(args: argparse.Namespace) -> int:
     try:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
               args.init, args.hold_out, args.calibrate_on, args.calibrate_kept, args.add_stage,
-              tuple(args.add_blocks), args.height_ref, args.cumulative_at, args.resume)
+              tuple(args.add_blocks), args.height_ref, args.cumulative_at, args.resume,
+              cumulative_classes=tuple(c for c in args.cumulative_classes.split(",") if c))
     except (FileNotFoundError, ValueError) as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2

@@ -163,7 +163,8 @@ def by_reference(dst) -> None:
         extra = None
         if isinstance(msg, m.CameraFrame):
             mm = np.round(msg.depth_m().astype(np.float64) * 1000) / 1000  # whole millimetres: 16-bit, lossless
-            msg = frames[msg.seq] = sensed(msgspec.structs.replace(msg, depth=m.Array.of(mm.astype(np.float32))))
+            msg = frames[msg.seq] = sensed(msgspec.structs.replace(msg, depth=m.Array.of(mm.astype(np.float32)), depth_unit=0.0,
+                                                                   digest=""))
         elif isinstance(msg, (m.DetectRequest, m.TraceRequest, m.CagePinchRequest)):
             msg = msgspec.structs.replace(msg, frame=frames[msg.frame.seq].ref())
             if isinstance(msg, m.TraceRequest):
