@@ -1,13 +1,16 @@
-"""A recording's bytes per step, perception requests carrying the frame (inline) against
-referring to sensing's reply (the default), on the same rollouts at the shipped camera.
+"""A recording's bytes per step: frames by reference with 16-bit depth (today) against frames
+carried inline in every perception request with float32 depth (before), on the same rollouts at
+the shipped camera.
 
-    python bench/recording_size.py [--seeds 1000000,1000003] [--tier 1] [--steps 4] [--out DIR]
+    python bench/recording_size.py [--seeds 1000000,1000003] [--tier 1] [--steps 3] [--out DIR]
 
-Each seed runs twice through `sgtm run --max-steps N --record`, once with SGTM_INLINE_FRAMES=1
-(the orchestrator's `--inline-frames`), once without, on a bus of its own; the two rollouts are
-the same step for step (the replies do not depend on how the frame travelled). Prints, per
-mode, the file's bytes per step (MCAP, zstd chunks, as written), the messages' raw bytes per
-step by key, and the ratio against inline, beside the target of a quarter.
+Each seed runs once through `sgtm run --max-steps N --record` on a bus of its own. The
+recording is then written again by the recorder's own writer (services/recorder/mcap_sink.py)
+as the stack before sent it: every perception request carrying its frame, depth as float32
+metres; and once with the frames inline but the 16-bit depth, to separate the two. So the three
+files hold the same rollout, message for message. Prints the files' bytes per action (MCAP with
+zstd chunks, as written) and the messages' raw bytes, the ratios against "before", beside the
+target of a quarter, and the raw bytes per action by key.
 """
 from __future__ import annotations
 
@@ -21,68 +24,99 @@ import tempfile
 from collections import Counter
 from pathlib import Path
 
+import msgspec
+
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
 from replay.reader import Recording  # noqa: E402
-from schemas import keys  # noqa: E402
+from schemas import Array, codec, keys  # noqa: E402
+from schemas import messages as m  # noqa: E402
 from services.bus.ports import free_port  # noqa: E402
+from services.recorder.mcap_sink import McapSink  # noqa: E402
+
+MODES = ("before", "inline", "today")  # inline frames and float depth; inline frames, 16-bit depth; by reference
 
 
-def run(seed: int, tier: int, steps: int, inline: bool, out: Path) -> dict:
-    rec = out / f"t{tier}_s{seed}_{'inline' if inline else 'ref'}.mcap"
+def record(seed: int, tier: int, steps: int, out: Path) -> tuple[Path, int]:
+    rec = out / f"t{tier}_s{seed}.mcap"
+    rec.unlink(missing_ok=True)
     env = {k: v for k, v in os.environ.items() if k != "SGTM_INLINE_FRAMES"} | {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    if inline:
-        env["SGTM_INLINE_FRAMES"] = "1"
     cmd = [sys.executable, "-m", "sgtm", "run", "--tier", str(tier), "--seed", str(seed), "--max-steps", str(steps),
            "--record", str(rec), "--bus", f"tcp/127.0.0.1:{free_port()}", "--cell", f"size{seed}", "--json"]
     p = subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True)
     if p.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed ({p.returncode}):\n{p.stderr[-2000:]}")
-    report = json.loads(p.stdout.strip().splitlines()[-1])
+    return rec, json.loads(p.stdout.strip().splitlines()[-1])["actions"]
+
+
+def float_depth(f: m.CameraFrame) -> m.CameraFrame:
+    return msgspec.structs.replace(f, depth=Array.of(f.depth_m()), depth_unit=0.0)
+
+
+def rewrite(src: Path, dst: Path, mode: str) -> None:
+    """`src` as the stack in `mode` would have recorded it: the same messages, the frames inline
+    in every request that refers to one (and, before, sensing's frame with float32 depth too)."""
+    frames: dict[tuple[int, str], m.CameraFrame] = {}
+    sink = McapSink(str(dst), metadata={"bench": mode})
+    for r in Recording(str(src)):
+        data = r.data
+        msg = codec.decode(data, m.AnyMessage)
+        if isinstance(msg, m.CameraFrame):
+            frames[(msg.seq, msg.digest)] = float_depth(msg) if mode == "before" else msg
+            data = codec.encode(frames[(msg.seq, msg.digest)])
+        elif isinstance(getattr(msg, "frame", None), m.FrameRef):
+            data = codec.encode(msgspec.structs.replace(msg, frame=frames[(msg.frame.seq, msg.frame.digest)]))
+        sink.write(r.key, data, r.log_time_ns, r.publish_time_ns)
+    sink.close()
+
+
+def sizes(path: Path, actions: int) -> dict:
     by_key: Counter = Counter()
-    for r in Recording(str(rec)):
+    for r in Recording(str(path)):
         k = keys.parse(r.key)
         by_key[f"{k[1]}/{k[2]}" if k else r.key] += len(r.data)
-    n = max(1, report["actions"])
-    return {"file": rec.stat().st_size / n, "raw": sum(by_key.values()) / n, "by_key": {k: v / n for k, v in by_key.items()},
-            "actions": report["actions"], "steps": [s["branch"] for s in report.get("steps", [])]}
+    n = max(1, actions)
+    return {"file": path.stat().st_size / n, "raw": sum(by_key.values()) / n, "by_key": {k: v / n for k, v in by_key.items()}}
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", default="1000000,1000003")
     ap.add_argument("--tier", type=int, default=1)
-    ap.add_argument("--steps", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=3)
     ap.add_argument("--out", default=None, help="keep the recordings here (default: a temporary folder)")
     args = ap.parse_args(argv)
     out = Path(args.out or tempfile.mkdtemp(prefix="sgtm-size-"))
     out.mkdir(parents=True, exist_ok=True)
-    rows = {"inline": [], "ref": []}
+    rows: dict[str, list[dict]] = {mode: [] for mode in MODES}
     for seed in map(int, args.seeds.split(",")):
-        for mode in ("inline", "ref"):
-            rows[mode].append(run(seed, args.tier, args.steps, mode == "inline", out))
-            print(f"seed {seed} {mode}: {rows[mode][-1]['actions']} actions, {rows[mode][-1]['file'] / 1e6:.1f} MB a step",
-                  file=sys.stderr)
-        if rows["inline"][-1]["steps"] != rows["ref"][-1]["steps"]:
-            print(f"note: seed {seed}'s two rollouts took different branches", file=sys.stderr)
-    med = {mode: {"file": statistics.median(r["file"] for r in rs), "raw": statistics.median(r["raw"] for r in rs)}
-           for mode, rs in rows.items()}
-    print(f"recording bytes per step, tier {args.tier}, seeds {args.seeds}, {args.steps} steps each (median over seeds)\n")
-    print("| frames | file MB / step | raw MB / step | file vs inline | target |")
+        rec, actions = record(seed, args.tier, args.steps, out)
+        rows["today"].append(sizes(rec, actions))
+        for mode in ("before", "inline"):
+            dst = out / f"{rec.stem}_{mode}.mcap"
+            rewrite(rec, dst, mode)
+            rows[mode].append(sizes(dst, actions))
+        print(f"seed {seed}: {actions} actions; " + ", ".join(f"{mode} {rows[mode][-1]['file'] / 1e6:.1f} MB"
+                                                           for mode in MODES) + " a step", file=sys.stderr)
+    med = {mode: {k: statistics.median(r[k] for r in rs) for k in ("file", "raw")} for mode, rs in rows.items()}
+    label = {"before": "inline frames, float32 depth (before)", "inline": "inline frames, 16-bit depth",
+             "today": "by reference, 16-bit depth (today)"}
+    print(f"recording bytes per action, tier {args.tier}, seeds {args.seeds}, {args.steps} steps each "
+          f"(median over seeds)\n")
+    print("| frames | file MB / action | raw MB / action | file vs before | target |")
     print("|---|---|---|---|---|")
-    for mode in ("inline", "ref"):
-        ratio = med[mode]["file"] / med["inline"]["file"]
-        print(f"| {'inline (before)' if mode == 'inline' else 'by reference'} | {med[mode]['file'] / 1e6:.2f} | "
-              f"{med[mode]['raw'] / 1e6:.2f} | {ratio:.3f} | {'' if mode == 'inline' else '<= 0.25'} |")
-    print("\nraw MB per step by key (median over seeds)\n")
-    keys_ = sorted({k for rs in rows.values() for r in rs for k in r["by_key"]})
-    print("| key | inline | by reference |")
-    print("|---|---|---|")
-    for k in keys_:
-        vals = [statistics.median(r["by_key"].get(k, 0.0) for r in rows[mode]) / 1e6 for mode in ("inline", "ref")]
+    for mode in MODES:
+        ratio = med[mode]["file"] / med["before"]["file"]
+        print(f"| {label[mode]} | {med[mode]['file'] / 1e6:.2f} | {med[mode]['raw'] / 1e6:.2f} | {ratio:.3f} | "
+              f"{'<= 0.25' if mode == 'today' else ''} |")
+    print("\nraw MB per action by key (median over seeds)\n")
+    print("| key | " + " | ".join(label[mode] for mode in MODES) + " |")
+    print("|---" * (len(MODES) + 1) + "|")
+    for k in sorted({k for rs in rows.values() for r in rs for k in r["by_key"]}):
+        vals = [statistics.median(r["by_key"].get(k, 0.0) for r in rows[mode]) / 1e6 for mode in MODES]
         if max(vals) >= 0.005:
-            print(f"| {k} | {vals[0]:.2f} | {vals[1]:.2f} |")
+            print(f"| {k} | " + " | ".join(f"{v:.2f}" for v in vals) + " |")
     return 0
 
 
