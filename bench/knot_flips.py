@@ -108,7 +108,7 @@ def main() -> int:
         cal.append((view_scores(det, rgb, depth), [(KNOT, tuple(k["box"])) for k in s["knots"]], rgb.shape[1]))
     held = []
     for sc in tqdm(scenes, desc="held-out states", unit="state"):
-        rgb = sc.frame.rgb.numpy()
+        rgb = sc.frame.image()
         held.append((view_scores(det, rgb, sc.frame.depth_m()), [(KNOT, k.box_px) for k in sc.truth.knot_list], rgb.shape[1]))
     n_cal, n_held = sum(len(t) for _, t, _ in cal), sum(len(t) for _, t, _ in held)
     print(f"\n## Knot recall with test-time flips ({args.weights}; calibrated on {len(cal)} frames, "

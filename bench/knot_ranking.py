@@ -47,7 +47,7 @@ def frames_of(args) -> list[tuple[np.ndarray, np.ndarray, list]]:
             scenes = pickle.load(f)["scenes"]
         if any(sc.seed < EVAL_SEED_START for sc in scenes):
             raise SystemExit(f"{args.scenes}: held-out states have seeds from 1,000,000 up")
-        return [(sc.frame.rgb.numpy(), sc.frame.depth_m(), [k.box_px for k in sc.truth.knot_list]) for sc in scenes]
+        return [(sc.frame.image(), sc.frame.depth_m(), [k.box_px for k in sc.truth.knot_list]) for sc in scenes]
     out = []
     for s in load_split(args.frames):
         rgb, depth = read_frame(s)

@@ -44,7 +44,7 @@ def frames_of(args):
         with open(args.scenes, "rb") as f:
             scenes = pickle.load(f)["scenes"]
         for sc in scenes:
-            yield sc.frame.rgb.numpy(), sc.frame.depth_m(), sc.frame.intrinsics.fx, sc
+            yield sc.frame.image(), sc.frame.depth_m(), sc.frame.intrinsics.fx, sc
         return
     for s in load_split(args.frames):
         rgb, depth = read_frame(s)

@@ -1,13 +1,14 @@
-"""A recording's bytes per step: frames by reference with 16-bit depth (today) against frames
-carried inline in every perception request with float32 depth (before), on the same rollouts at
-the shipped camera.
+"""A recording's bytes per step: frames by reference, a grey image in one channel and 16-bit
+depth (today) against frames carried inline in every perception request, three channels and
+float32 depth (before), on the same rollouts at the shipped camera.
 
     python bench/recording_size.py [--seeds 1000000,1000003] [--tier 1] [--steps 3] [--out DIR]
 
 Each seed runs once through `sgtm run --max-steps N --record` on a bus of its own. The
 recording is then written again by the recorder's own writer (services/recorder/mcap_sink.py)
-as the stack before sent it: every perception request carrying its frame, depth as float32
-metres; and once with the frames inline but the 16-bit depth, to separate the two. So the three
+as the stack before sent it: every perception request carrying its frame, three channels of
+texture, depth as float32 metres; and once with the frames inline in today's encoding, to
+separate the two. So the three
 files hold the same rollout, message for message. Prints the files' bytes per action (MCAP with
 zstd chunks, as written) and the messages' raw bytes, the ratios against "before", beside the
 target of a quarter, and the raw bytes per action by key.
@@ -35,7 +36,7 @@ from schemas import messages as m  # noqa: E402
 from services.bus.ports import free_port  # noqa: E402
 from services.recorder.mcap_sink import McapSink  # noqa: E402
 
-MODES = ("before", "inline", "today")  # inline frames and float depth; inline frames, 16-bit depth; by reference
+MODES = ("before", "inline", "today")  # inline frames as before; inline frames in today's encoding; by reference
 
 
 def record(seed: int, tier: int, steps: int, out: Path) -> tuple[Path, int]:
@@ -50,20 +51,22 @@ def record(seed: int, tier: int, steps: int, out: Path) -> tuple[Path, int]:
     return rec, json.loads(p.stdout.strip().splitlines()[-1])["actions"]
 
 
-def float_depth(f: m.CameraFrame) -> m.CameraFrame:
-    return msgspec.structs.replace(f, depth=Array.of(f.depth_m()), depth_unit=0.0)
+def as_before(f: m.CameraFrame) -> m.CameraFrame:
+    """The frame as sensing sent it before: three channels of uint8, float32 depth in metres."""
+    return msgspec.structs.replace(f, rgb=Array.of(f.image()), depth=Array.of(f.depth_m()), depth_unit=0.0)
 
 
 def rewrite(src: Path, dst: Path, mode: str) -> None:
     """`src` as the stack in `mode` would have recorded it: the same messages, the frames inline
-    in every request that refers to one (and, before, sensing's frame with float32 depth too)."""
+    in every request that refers to one (and, before, every frame as three channels and float32
+    depth)."""
     frames: dict[tuple[int, str], m.CameraFrame] = {}
     sink = McapSink(str(dst), metadata={"bench": mode})
     for r in Recording(str(src)):
         data = r.data
         msg = codec.decode(data, m.AnyMessage)
         if isinstance(msg, m.CameraFrame):
-            frames[(msg.seq, msg.digest)] = float_depth(msg) if mode == "before" else msg
+            frames[(msg.seq, msg.digest)] = as_before(msg) if mode == "before" else msg
             data = codec.encode(frames[(msg.seq, msg.digest)])
         elif isinstance(getattr(msg, "frame", None), m.FrameRef):
             data = codec.encode(msgspec.structs.replace(msg, frame=frames[(msg.frame.seq, msg.frame.digest)]))
@@ -100,8 +103,8 @@ def main(argv=None) -> int:
         print(f"seed {seed}: {actions} actions; " + ", ".join(f"{mode} {rows[mode][-1]['file'] / 1e6:.1f} MB"
                                                            for mode in MODES) + " a step", file=sys.stderr)
     med = {mode: {k: statistics.median(r[k] for r in rs) for k in ("file", "raw")} for mode, rs in rows.items()}
-    label = {"before": "inline frames, float32 depth (before)", "inline": "inline frames, 16-bit depth",
-             "today": "by reference, 16-bit depth (today)"}
+    label = {"before": "inline, 3 channels, float32 depth (before)", "inline": "inline, grey in 1 channel, 16-bit depth",
+             "today": "by reference, grey in 1 channel, 16-bit depth (today)"}
     print(f"recording bytes per action, tier {args.tier}, seeds {args.seeds}, {args.steps} steps each "
           f"(median over seeds)\n")
     print("| frames | file MB / action | raw MB / action | file vs before | target |")

@@ -69,7 +69,7 @@ def traced(frame: m.CameraFrame, det: m.DetectResult, shallow_deg: float = 0.0):
     from services.tracing.tracer import Tracer
     from services.vision.scale import metres_per_pixel
 
-    rgb, mpp = frame.rgb.numpy(), metres_per_pixel(frame.depth_m(), frame.intrinsics.fx)
+    rgb, mpp = frame.image(), metres_per_pixel(frame.depth_m(), frame.intrinsics.fx)
 
     def trace(start, target_box):
         return [p.points for p in Tracer().trace(rgb, start, "cable", [tuple(target_box)], mpp).paths]

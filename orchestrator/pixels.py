@@ -66,7 +66,7 @@ def snap_to_cable(frame: m.CameraFrame, uv, radius_px: float) -> tuple[float, fl
     off the cable would close on nothing), else `uv` itself."""
     u, v = float(uv[0]), float(uv[1])
     r = int(math.ceil(radius_px))
-    mask = cable_mask(frame.rgb.numpy()).astype(bool)
+    mask = cable_mask(frame.image()).astype(bool)
     h, w = mask.shape
     u0, v0 = max(0, int(u) - r), max(0, int(v) - r)
     vs, us = np.nonzero(mask[v0: min(h, int(v) + r + 1), u0: min(w, int(u) + r + 1)])
@@ -98,7 +98,7 @@ def within_reach(points: np.ndarray) -> np.ndarray:
 def cable_world_points(frame: m.CameraFrame, stride: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """Pixels (K x 2, u v) of the cable, every `stride`-th, and their world points (K x 3):
     bright pixels no higher above the table than a heap of cable, specks of noise left out."""
-    mask = cable_mask(frame.rgb.numpy()).astype(bool)
+    mask = cable_mask(frame.image()).astype(bool)
     _, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     mask &= (stats[:, cv2.CC_STAT_AREA] >= MIN_CABLE_BLOB_PX)[lab]  # not specks of sensor noise
     d = frame.depth_m()

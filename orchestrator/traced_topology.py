@@ -155,7 +155,7 @@ def read(frame, path_px, min_angle_deg: float = 0.0) -> TracedTopology:
     L = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))])
     flat = np.column_stack([q, np.zeros(len(q))])
     cr = topology.crossings(flat)
-    mask = cable_mask(frame.rgb.numpy())
+    mask = cable_mask(frame.image())
     side = (SIDE_MM[0] * scale, SIDE_MM[1] * scale)
     passes, unsure = [], []  # (upper, lower) segments of each crossing; which are ambiguous
     for si, sj in zip(cr.s_i, cr.s_j):

@@ -96,7 +96,7 @@ class _Writer:
             return key
         self.frames[key] = ns
         fm, ts = self.fm, self.ts(ns)
-        rgb = np.ascontiguousarray(f.rgb.numpy(), dtype=np.uint8)
+        rgb = np.ascontiguousarray(f.image(), dtype=np.uint8)
         h, w = rgb.shape[:2]
         self._log("rgb", fm.RawImage(timestamp=ts, frame_id=FRAME_ID, width=w, height=h, encoding="rgb8",
                                      step=w * 3, data=rgb.tobytes()), ns)

@@ -93,7 +93,7 @@ def export(path: str, out: str, cell: str | None = None) -> dict:
         name = type(msg).__name__
         counts[name] = counts.get(name, 0) + 1
         if isinstance(msg, m.CameraFrame) and service == "sensing":
-            stream.log("camera/rgb", rr.Image(msg.rgb.numpy()))
+            stream.log("camera/rgb", rr.Image(msg.image()))
             stream.log("camera/depth", rr.DepthImage(msg.depth_m(), meter=1.0))
             for path_ in ("camera/detections", "camera/possible_knots", "camera/traces", "camera/cagepinch"):
                 stream.log(path_, rr.Clear(recursive=True))

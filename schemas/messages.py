@@ -74,17 +74,24 @@ class FrameRequest(Message, kw_only=True, tag="FrameRequest/1"):
 class CameraFrame(Message, kw_only=True, tag="CameraFrame/1"):
     """One RGB-D frame. Depth is along the optical axis, 0 where unknown: float32 metres, or
     uint16 counts of `depth_unit` metres (2 bytes a pixel, not 4: services/sensing/frames.py);
-    `depth_m()` gives metres either way."""
+    `depth_m()` gives metres either way. A grey image travels as one channel; `image()` gives
+    three either way."""
 
     id: str = ""  # the FrameRequest it answers, "" for a streamed frame
     seq: int
-    rgb: Array  # H x W x 3 uint8
+    rgb: Array  # H x W x 3 uint8, or H x W x 1 from a grey camera (the PhoXi's texture)
     depth: Array  # H x W float32 metres, or uint16 counts of depth_unit
     intrinsics: Intrinsics
     camera_pose: list[list[float]]  # 4 x 4 world_from_camera (camera: x right, y down, z forward)
     source: str = ""  # "mujoco", "files:<path>", a camera serial
     depth_unit: float = 0.0  # metres per count of a uint16 depth; 0 with float32 metres
     digest: str = ""  # the frame's content hash (services/sensing/frames.py), "" when not computed
+
+    def image(self) -> "np.ndarray":
+        """H x W x 3 uint8: the colour image, or a grey camera's one channel in all three (a
+        read-only view when it travels as three)."""
+        a = self.rgb.numpy()
+        return np.repeat(a, 3, axis=2) if a.shape[-1] == 1 else a
 
     def depth_m(self) -> "np.ndarray":
         """The depth in metres, float32 (a read-only view when it travels as metres)."""

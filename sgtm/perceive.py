@@ -166,7 +166,7 @@ def perceive(frame) -> dict:
 def overlay(frame, out: dict, path: str) -> None:
     import cv2
 
-    img = cv2.cvtColor(frame.rgb.numpy().copy(), cv2.COLOR_RGB2BGR)
+    img = cv2.cvtColor(frame.image().copy(), cv2.COLOR_RGB2BGR)
     colours = {"endpoint": (0, 200, 255), "knot": (255, 80, 255)}
     for b in out["detection"]["boxes"]:
         x0, y0, x1, y1 = (int(round(v)) for v in b["box"])

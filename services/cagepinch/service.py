@@ -27,7 +27,7 @@ class CagePinch:
 
     def __call__(self, req: m.CagePinchRequest) -> m.CagePinchResult:
         f = frame_of(req.frame, self.frames)  # worked on at the ensemble's scale, replied in the frame's pixels
-        w = working(f.rgb.numpy(), f.depth_m(), f.intrinsics.fx, self.ens.mm_per_px)
+        w = working(f.image(), f.depth_m(), f.intrinsics.fx, self.ens.mm_per_px)
         g = cagepinch_model.crop_geometry(w.box_from_frame(req.crop_box), min_size=cagepinch_model.min_crop_px(self.ens.mm_per_px))
         tail = w.from_frame(np.asarray(req.trace_tail, float).reshape(-1, 2))
         x = cagepinch_model.crop_input(w.rgb, w.depth, g, tail, self.ens.height_ref)

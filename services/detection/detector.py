@@ -105,7 +105,7 @@ class Detector:
 
     def __call__(self, req: m.DetectRequest) -> m.DetectResult:
         f = frame_of(req.frame, self.frames)
-        boxes, possible = self.detect_with_possible(f.rgb.numpy(), f.depth_m(), req.threshold, f.intrinsics.fx)
+        boxes, possible = self.detect_with_possible(f.image(), f.depth_m(), req.threshold, f.intrinsics.fx)
         return m.DetectResult(id=req.id, frame_seq=f.seq, boxes=boxes,
                               threshold=self.threshold if req.threshold is None else req.threshold, possible_knots=possible)
 

@@ -17,10 +17,19 @@ TENTH_MM = 0.0001  # any other depth up to 6.55 m as counts of this: rounding of
 def frame_message(seq: int, rgb: np.ndarray, depth: np.ndarray, K: tuple, pose: np.ndarray, source: str) -> m.CameraFrame:
     h, w = depth.shape
     d, unit = depth_on_wire(depth)
-    f = m.CameraFrame(seq=seq, rgb=Array.of(rgb.astype(np.uint8)), depth=Array.of(d), depth_unit=unit,
+    f = m.CameraFrame(seq=seq, rgb=Array.of(image_on_wire(rgb)), depth=Array.of(d), depth_unit=unit,
                       intrinsics=m.Intrinsics(width=w, height=h, fx=K[0], fy=K[1], cx=K[2], cy=K[3]),
                       camera_pose=np.asarray(pose, float).tolist(), source=source)
     return with_digest(f)
+
+
+def image_on_wire(rgb: np.ndarray) -> np.ndarray:
+    """The image as it travels: one channel when all three are the same (the PhoXi's grey
+    texture comes copied into three: REAL-CELL-NOTES), a third of the bytes, nothing lost."""
+    a = np.asarray(rgb, np.uint8)
+    if a.ndim == 3 and a.shape[2] == 3 and np.array_equal(a[..., 0], a[..., 1]) and np.array_equal(a[..., 0], a[..., 2]):
+        return np.ascontiguousarray(a[..., :1])
+    return a
 
 
 def depth_on_wire(depth: np.ndarray) -> tuple[np.ndarray, float]:
@@ -42,13 +51,15 @@ def _on_grid(d: np.ndarray, unit: float) -> bool:
 
 
 def sensed(f: m.CameraFrame) -> m.CameraFrame:
-    """A frame as the sensing service sends it (depth on the wire, its digest), from one made
-    otherwise (the held-out states `sgtm eval perception` keeps)."""
+    """A frame as the sensing service sends it (image and depth on the wire, its digest), from
+    one made otherwise (the held-out states `sgtm eval perception` keeps)."""
+    import msgspec
+
     if f.depth_unit == 0.0 and f.depth.dtype == "<f4":
         d, unit = depth_on_wire(f.depth.numpy())
-        import msgspec
-
-        f = msgspec.structs.replace(f, depth=Array.of(d), depth_unit=unit)
+        f = msgspec.structs.replace(f, depth=Array.of(d), depth_unit=unit, digest="")
+    if f.rgb.shape[-1] == 3 and (grey := image_on_wire(f.rgb.numpy())).shape[-1] == 1:
+        f = msgspec.structs.replace(f, rgb=Array.of(grey), digest="")
     return f if f.digest else with_digest(f)
 
 

@@ -24,7 +24,7 @@ def trace(tracer: Tracer, req: m.TraceRequest, frames: FrameCache | None = None)
     every camera is), reply in the request frame's pixels. A frame by reference is resolved
     through `frames`."""
     f = frame_of(req.frame, frames)
-    w = working(f.rgb.numpy(), f.depth_m(), f.intrinsics.fx)
+    w = working(f.image(), f.depth_m(), f.intrinsics.fx)
     mpp = metres_per_pixel(w.depth, w.fx)
     mask = cable_mask_with_depth(w.rgb, w.depth, 1.0 / (1000.0 * float(np.median(mpp))))  # not the robot
     out = tracer.trace(w.rgb, tuple(w.from_frame(req.start)), req.mode, [w.box_from_frame(b.box) for b in req.targets],

@@ -106,7 +106,7 @@ def test_the_tracer_in_cable_mode_runs_the_whole_loose_knot():
     frame, uv = drawn_frame(P), to_px(P)
     length = traced_topology.path_length_m(uv, metres_per_pixel(frame.depth_m(), F))
     end = (uv[-1][0] - 8, uv[-1][1] - 8, uv[-1][0] + 8, uv[-1][1] + 8)
-    out = Tracer().trace(frame.rgb.numpy(), tuple(uv[0]), "cable", [end], Z / F)
+    out = Tracer().trace(frame.image(), tuple(uv[0]), "cable", [end], Z / F)
     path = traced_topology.whole_cable_path(frame, [p.points for p in out.paths], end, length)
     assert path is not None
     t = traced_topology.read(frame, path)
@@ -128,7 +128,7 @@ def test_the_tracer_in_cable_mode_goes_on_past_the_other_end():
     end = (uv[-1][0] - 12, uv[-1][1] - 12, uv[-1][0] + 12, uv[-1][1] + 12)
     assert any(traced_topology.path_length_m(uv[:i], mpp) < 0.5 * length and end[0] <= u <= end[2] and end[1] <= v <= end[3]
                for i, (u, v) in enumerate(uv[1:], 2))  # the first pass goes through the end's box
-    out = Tracer().trace(frame.rgb.numpy(), tuple(uv[0]), "cable", [end], Z / F)
+    out = Tracer().trace(frame.image(), tuple(uv[0]), "cable", [end], Z / F)
     path = traced_topology.whole_cable_path(frame, [p.points for p in out.paths], end, length)
     assert path is not None
     assert traced_topology.read(frame, path).knots == 0

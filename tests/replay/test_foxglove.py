@@ -82,7 +82,7 @@ def check_export(src: list[tuple[int, object]], got: dict[str, list]) -> None:
         h, w, _ = f.rgb.shape
         assert lt == t == ns(rgb.timestamp) == ns(depth.timestamp) == ns(cal.timestamp)
         assert (rgb.width, rgb.height, rgb.encoding, rgb.step, rgb.frame_id) == (w, h, "rgb8", 3 * w, "camera")
-        assert np.array_equal(np.frombuffer(rgb.data, np.uint8).reshape(h, w, 3), f.rgb.numpy())
+        assert np.array_equal(np.frombuffer(rgb.data, np.uint8).reshape(h, w, 3), f.image())
         assert (depth.width, depth.height, depth.frame_id) == (w, h, "camera")
         if depth.encoding == "16UC1":  # millimetres, as they travelled
             assert f.depth_unit == 0.001 and depth.step == 2 * w

@@ -98,6 +98,21 @@ def test_a_frame_travels_inline_or_by_reference_and_its_depth_as_uint16():
         frame().ref()
 
 
+def test_a_grey_image_travels_as_one_channel_and_comes_back_as_three():
+    from services.sensing.frames import frame_message
+
+    rng = np.random.default_rng(2)
+    grey = rng.integers(0, 255, (48, 64, 1), dtype=np.uint8)
+    depth = np.ones((48, 64), np.float32)
+    K = (500.0, 500.0, 32.0, 24.0)
+    f = frame_message(1, np.repeat(grey, 3, axis=2), depth, K, np.eye(4), "test")  # a PhoXi: grey in three channels
+    assert f.rgb.shape == [48, 64, 1] and np.array_equal(f.image(), np.repeat(grey, 3, axis=2))
+    colour = np.repeat(grey, 3, axis=2)
+    colour[0, 0, 1] ^= 1  # one pixel not grey: all three channels travel
+    g = frame_message(1, colour, depth, K, np.eye(4), "test")
+    assert g.rgb.shape == [48, 64, 3] and np.array_equal(g.image(), colour) and g.digest != f.digest
+
+
 def test_every_type_has_an_example():
     assert {type(m) for m in EXAMPLES} == set(s.ALL_MESSAGES)
 
@@ -122,7 +137,7 @@ def test_arrays_are_raw_bytes_with_dtype_and_shape():
     assert plain["depth"]["dtype"] == "<f4" and plain["depth"]["shape"] == [4, 5]
     assert isinstance(plain["depth"]["data"], bytes) and len(plain["depth"]["data"]) == 4 * 5 * 4
     back = np.frombuffer(plain["rgb"]["data"], dtype=plain["rgb"]["dtype"]).reshape(plain["rgb"]["shape"])
-    np.testing.assert_array_equal(back, f.rgb.numpy())
+    np.testing.assert_array_equal(back, f.image())
 
 
 def test_big_endian_arrays_are_stored_little_endian():

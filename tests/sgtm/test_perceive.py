@@ -30,7 +30,7 @@ def files(tmp_path_factory, heldout_scenes):
 
     d = tmp_path_factory.mktemp("perceive")
     frame, gt, _ = heldout_scenes[0]
-    rgb, depth = frame.rgb.numpy(), frame.depth_m()
+    rgb, depth = frame.image(), frame.depth_m()
     cv2.imwrite(str(d / "image.png"), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
     cv2.imwrite(str(d / "depth.png"), np.clip(depth * 1000, 0, 65535).astype(np.uint16))
     np.save(d / "depth.npy", depth)

@@ -19,7 +19,7 @@ def test_cagepinch_points_lie_in_the_crop_and_are_deterministic(heldout_scenes):
     frame, gt, px = heldout_scenes[0]
     k = gt.knot_list[0]
     g = cagepinch_model.crop_geometry(k.box_px)
-    x = cagepinch_model.crop_input(frame.rgb.numpy(), frame.depth_m(), g, px[max(0, k.arc[0] - 10): k.arc[0] + 1], ens.height_ref)
+    x = cagepinch_model.crop_input(frame.image(), frame.depth_m(), g, px[max(0, k.arc[0] - 10): k.arc[0] + 1], ens.height_ref)
     a, b = ens(x), ens(x)
     assert a.heatmaps.tobytes() == b.heatmaps.tobytes() and (a.cage, a.pinch) == (b.cage, b.pinch)
     assert all(0 <= c < cagepinch_model.CROP for c in (*a.cage, *a.pinch))

@@ -31,7 +31,7 @@ def recalls(detector, scenes) -> dict[str, tuple[int, int]]:
     from orchestrator.pixels import px_per_mm
 
     for frame, gt, _ in scenes:
-        boxes = detector.detect(frame.rgb.numpy(), frame.depth_m(), fx=frame.intrinsics.fx)  # as the service does
+        boxes = detector.detect(frame.image(), frame.depth_m(), fx=frame.intrinsics.fx)  # as the service does
         eps = [b for b in boxes if b.cls == "endpoint"]
         kns = [b for b in boxes if b.cls == "knot"]
         near = 25.5 * px_per_mm(frame)  # as `sgtm eval perception` matches an endpoint
@@ -71,7 +71,7 @@ def test_knot_scores_are_the_verifiers(heldout_scenes):
     assert detector.verifier is not None and detector.verifier.meta["train_proposals"] > 1000
     differ = 0
     for frame, _, _ in heldout_scenes:
-        rgb, depth = frame.rgb.numpy(), frame.depth_m()
+        rgb, depth = frame.image(), frame.depth_m()
         x, cands = detector.knot_proposals(rgb, depth)
         want = detector.verifier.scores(x, [b for b, _ in cands], [r for _, r in cands])
         got = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
@@ -90,7 +90,7 @@ def test_default_knot_boxes_are_one_per_knot_and_scored_by_the_calibration(heldo
 
     detector = Detector()
     frame, _, _ = heldout_scenes[3]
-    rgb, depth = frame.rgb.numpy(), frame.depth_m()
+    rgb, depth = frame.image(), frame.depth_m()
     _, out = detector._forward(rgb, depth)
     raw = detector._raw_knots(out, 0.0)
     got = [b for b in detector.detect(rgb, depth, threshold=0.0) if b.cls == "knot"]
@@ -112,7 +112,7 @@ def test_possible_knots_are_the_kept_knot_boxes_below_the_threshold(heldout_scen
     for thr in (0.99, 0.9999):
         with_possible, without = Detector(threshold=thr, possible_floor=floor), Detector(threshold=thr, possible_floor=1.0)
         for frame, _, _ in heldout_scenes:
-            rgb, depth = frame.rgb.numpy(), frame.depth_m()
+            rgb, depth = frame.image(), frame.depth_m()
             boxes, possible = with_possible.detect_with_possible(rgb, depth)
             assert without.detect_with_possible(rgb, depth) == (boxes, [])
             at_floor = with_possible.detect(rgb, depth, threshold=floor)
@@ -209,7 +209,7 @@ def test_height_channel_reads_the_cable_above_the_table(heldout_scenes):
     from services.vision.cable import cable_mask
 
     for frame, _, px in heldout_scenes[:3]:
-        rgb, depth = frame.rgb.numpy(), frame.depth_m()
+        rgb, depth = frame.image(), frame.depth_m()
         _, h = frame_maps(rgb, depth, "table")
         h_mm = h * 50.0
         mask = cable_mask(rgb)
@@ -251,7 +251,7 @@ def test_detection_service_with_the_verifier_over_the_bus(router, heldout_scenes
             wait_services(bus, ["detection"], procs, timeout=120)
             frame, _, _ = heldout_scenes[3]
             r = bus.call("detection", s.DetectRequest(id="v:1", frame=frame, threshold=0.0), timeout=60)
-            want = Detector(verifier=verifier.WEIGHTS).detect(frame.rgb.numpy(), frame.depth_m(), threshold=0.0,
+            want = Detector(verifier=verifier.WEIGHTS).detect(frame.image(), frame.depth_m(), threshold=0.0,
                                                               fx=frame.intrinsics.fx)
             got, want = [b for b in r.boxes if b.cls == "knot"], [b for b in want if b.cls == "knot"]
             # the same boxes and scores (up to float sums over torch's thread counts, 1 in the service)

@@ -41,7 +41,7 @@ def test_reset_publishes_state_and_truth_then_sensing_renders_it(cell):
     state = wait_until(lambda: next((x for x in states if x.seq == r.state_seq), None), 10, what="state")
     assert truth.knots == 2 and state.tier == 2 and state.seed == 1_000_001
     f = bus.call("sensing", s.FrameRequest(id="", min_state_seq=r.state_seq), timeout=60)
-    rgb, depth = f.rgb.numpy(), f.depth_m()
+    rgb, depth = f.image(), f.depth_m()
     from services.world import phoxi
 
     assert rgb.shape == (phoxi.HEIGHT, phoxi.WIDTH, 3) and depth.shape == (phoxi.HEIGHT, phoxi.WIDTH) and f.source == "mujoco"
