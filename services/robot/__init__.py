@@ -1,12 +1,12 @@
-"""The robot's kinematic limits as the software sees them: where each YuMi-like arm's gripper
-can go and how fast. A library shared by the simulated world, the motion service and the
-policy (which must not read the world, but may know the robot it commands).
+"""The robot's kinematic limits as the software sees them: where each YuMi arm's gripper can
+go and how fast. A library shared by the simulated world, the motion service and the policy
+(which must not read the world, but may know the robot it commands).
 
-YuMi's shoulders overhang the table: each arm's base point (its shoulder projected on the
-table top) lies 0.25 m either side of the centre line, 0.175 m in from the near edge
-(y = -0.20). With a 0.56 m reach sphere around each base, 94% of the 1.2 m x 0.75 m surface
-lies within reach of at least one arm; what is out of reach are the two far corners and the
-outer ends of the cardboard strips.
+Reach is the YuMi's: the MuJoCo model written from its URDF (yumi.py), inverse kinematics
+with the gripper pointing down within joint limits (ik.py). `reaches` solves IK (exact, for
+motion safety); `reachable`, which the policy plans with, reads the reach map precomputed
+from the same IK over the workspace (reachmap.py), with no solve in the hot path. The old
+reach spheres (ARM_BASES, ARM_REACH) remain as a rough description of the layout only.
 """
 from __future__ import annotations
 
@@ -48,14 +48,29 @@ def in_workspace(xyz) -> bool | np.ndarray:
     return bool(ok) if ok.ndim == 0 else ok
 
 
+def _in_box(p: np.ndarray):
+    return (p[..., 2] >= ARM_Z_MIN - 1e-3) & (p[..., 2] <= ARM_Z_MAX + 1e-9) & in_workspace(p)
+
+
 def reachable(arm, xyz) -> bool | np.ndarray:
-    """Whether the gripper of `arm` can reach `xyz` (shape (3,) or (K, 3)): within ARM_REACH
-    of the arm's base point, inside the workspace box and between the table top and ARM_Z_MAX."""
+    """Whether the gripper of `arm` can reach `xyz` (shape (3,) or (K, 3)) pointing down, by the
+    reach map (services/robot/reachmap.py), inside the workspace box and between the table top
+    and ARM_Z_MAX. Conservative: a few points it refuses, IK reaches (`reaches`)."""
+    from services.robot import reachmap
     a = arm_index(arm)
     p = np.asarray(xyz, float)
-    d = np.linalg.norm(p - ARM_BASES[a], axis=-1)
-    ok = (d <= ARM_REACH) & (p[..., 2] >= ARM_Z_MIN - 1e-3) & (p[..., 2] <= ARM_Z_MAX + 1e-9) & in_workspace(p)
-    return bool(ok) if ok.ndim == 0 else ok
+    ok = _in_box(p) & reachmap.reachable(a, p)
+    return bool(ok) if np.ndim(ok) == 0 else ok
+
+
+def reaches(arm, xyz) -> bool:
+    """Whether IK (services/robot/ik.py) finds joints within limits that put the gripper of
+    `arm` at `xyz` ((3,)) pointing down, inside the workspace box: exact, 1-100 ms a call."""
+    from services.robot import ik
+    p = np.asarray(xyz, float)
+    if p.shape != (3,) or not np.isfinite(p).all() or not _in_box(p):
+        return False
+    return ik.check(arm_index(arm), p) is None
 
 
 def reachable_any(xyz) -> bool | np.ndarray:

@@ -163,6 +163,22 @@ def solve(arm: int, xyz, q0=None) -> Solution:
                       f"(nearest tool pose {best.pos_err * 1000:.0f} mm off, tilted {np.degrees(best.ang_err):.0f} deg)")
 
 
+@functools.lru_cache(maxsize=4096)
+def _check(arm: int, x: float, y: float, z: float) -> str | None:
+    try:
+        solve(arm, (x, y, z))
+        return None
+    except Unreachable as e:
+        return str(e)
+
+
+def check(arm: int, xyz) -> str | None:
+    """None if `arm` reaches `xyz` pointing down, else the reason (cached per exact point: a
+    primitive's points are checked by safety, then again by the world as it moves)."""
+    x, y, z = (float(v) for v in xyz)
+    return _check(arm, x, y, z)
+
+
 def solve_path(arm: int, waypoints, q0=None) -> np.ndarray:
     """Joints (K, 7) for successive tool points (K, 3), each seeded by the last; Unreachable if
     one is out of reach or a joint would jump more than MAX_JUMP between two of them."""

@@ -6,12 +6,10 @@ refused with the reason; nothing is clamped into the limits.
 - every commanded tool point inside the workspace box, the table and its cardboard strips plus
   WORKSPACE_MARGIN on each side, no lower than the floor (the table top plus the cable's
   radius: the tool point of a grasp is the cable's centre line) and no higher than ARM_Z_MAX,
-  within its arm's reach (`check_point`);
+  and within its arm's joint limits: the YuMi's IK (services/robot/ik.py) finds joints within
+  limits that put the tool there pointing down (`check_point`);
 - gripper speeds within MAX_SPEED (`check_speed`), the wrist's rate within MAX_WRIST_RATE
   (`check_wrist`), the grippers no farther apart than MAX_SEPARATION (`check_separation`).
-
-Joint limits need the YuMi's inverse kinematics, which this library does not have yet; the
-reach sphere stands in for them.
 """
 from __future__ import annotations
 
@@ -21,7 +19,7 @@ import msgspec
 import numpy as np
 
 from services.robot import ARM_Z_MAX, MAX_SEPARATION, MAX_SPEED, MAX_WRIST_RATE, TABLE_HALF_X, TABLE_HALF_Y, \
-    TABLE_TOP_Z, WORKSPACE_MARGIN, in_workspace, reachable
+    TABLE_TOP_Z, WORKSPACE_MARGIN, arm_index, ik, in_workspace
 
 CABLE_RADIUS = 0.0035  # the 7 mm cable's
 FLOOR_Z = TABLE_TOP_Z + CABLE_RADIUS
@@ -68,8 +66,9 @@ def check_point(arm: str, xyz, what: str) -> np.ndarray:
         raise Unsafe(f"{what} {r} is below the floor (z >= {FLOOR_Z} m: the table top plus the cable's radius)")
     if p[2] > ARM_Z_MAX:
         raise Unsafe(f"{what} {r} is above the arms' {ARM_Z_MAX} m")
-    if not reachable(arm, p):
-        raise Unsafe(f"{what} {r} is out of the {arm} arm's reach")
+    why = ik.check(arm_index(arm), p)
+    if why is not None:
+        raise Unsafe(f"{what} {why}")
     return p
 
 

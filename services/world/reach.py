@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from services.robot import (ARM_BASES, ARM_REACH, ARM_Z_MAX, ARM_Z_MIN, DEFAULT_SPEED, MAX_SPEED,  # noqa: F401
-                            MAX_WRIST_RATE, arm_index, reachable, reachable_any)
+                            MAX_WRIST_RATE, arm_index, reachable, reachable_any, reaches)
 
 from .model import TABLE_HALF_X, TABLE_HALF_Y
 

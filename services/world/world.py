@@ -18,7 +18,7 @@ from . import knots as knot_shapes
 from . import model as world_model
 from services.robot import safety
 
-from .reach import DEFAULT_SPEED, arm_index, reachable
+from .reach import DEFAULT_SPEED, arm_index, reachable, reaches
 
 log = logging.getLogger("sgtm.world")
 # MuJoCo's warnings (a blow-up's "Nan, Inf or huge value") into the process's log, not into a
@@ -517,7 +517,7 @@ class World:
         yaw = {arm_index(a): float(v) for a, v in (yaw or {}).items()}
         if check:
             for a in arms:
-                if not reachable(a, goal[a]):
+                if not (reachable(a, goal[a]) or reaches(a, goal[a])):  # the map, else IK where it is conservative
                     raise Unreachable(f"arm {world_model.ARM_NAMES[a]}: {np.round(goal[a], 3).tolist()} out of reach")
         start = {a: d.mocap_pos[ids.hand[a]].copy() for a in arms}
         yaw0 = {a: float(self.yaw[a]) for a in arms}
@@ -613,7 +613,7 @@ class World:
             return GraspResult(False, 0.0, np.inf, -1, "gripper not open")
         p, c, yaw = self._aim(point)
         target = np.array([p[0], p[1], c[2]]) if p.shape[0] == 2 else p.copy()
-        if check and not reachable(a, target):
+        if check and not (reachable(a, target) or reaches(a, target)):
             raise Unreachable(f"arm {world_model.ARM_NAMES[a]}: pinch at {np.round(target, 3).tolist()} out of reach")
         t = self._approach(a, target, yaw, speed) if approach else 0.0
         # the cable may have moved under the approach: measure again
@@ -656,7 +656,7 @@ class World:
         P = self.cable_points()  # before the approach: the cable the jaws came down on
         target = np.array([p[0], p[1], max(c[2], world_model.TABLE_TOP_Z + world_model.CABLE_RADIUS)]) \
             if p.shape[0] == 2 else p.copy()
-        if check and not reachable(a, target):
+        if check and not (reachable(a, target) or reaches(a, target)):
             raise Unreachable(f"arm {world_model.ARM_NAMES[a]}: cage at {np.round(target, 3).tolist()} out of reach")
         t = 0.0
         if approach:

@@ -382,11 +382,11 @@ def test_a_knot_only_the_traced_topology_sees_withholds_done_and_is_acted_on():
 
 
 @pytest.mark.parametrize("end, why, says", [
-    # 0.558 m from the right arm's base: reachable on the table, not at the height a
-    # Reidemeister move lifts it to (the motion service would refuse)
-    ((0.298, 0.358), "cannot-lift", "the right arm cannot lift its grasp"),
-    # 0.57 m: beyond reach; a pull of some other stretch of cable would leave it there
-    ((0.30, 0.36), "out-of-reach", "the right arm cannot reach its grasp"),
+    # by the near edge between the arms: the YuMi reaches it on the table, not at the height a
+    # Reidemeister move lifts it to (its wrist would fold under the shoulder; the reach map)
+    ((0.08, -0.355), "cannot-lift", "the right arm cannot lift its grasp"),
+    # past the far edge of the right arm's reach; a pull of some other stretch of cable would leave it there
+    ((0.36, 0.34), "out-of-reach", "the right arm cannot reach its grasp"),
 ])
 def test_an_end_its_arm_cannot_use_is_pulled_in_by_the_cable_near_it(end, why, says):
     far_right = [end, (end[0] - 0.08, end[1]), (0.0, 0.1), (-0.3, 0.1)]

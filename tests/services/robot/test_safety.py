@@ -31,7 +31,8 @@ def test_every_non_finite_number_in_a_command_is_refused():
                                       ((0.0, 0.0, 0.002), "below the floor"),
                                       ((0.0, 0.0, -0.05), "below the floor"),
                                       ((0.0, -0.1, 0.5), "above the arms"),
-                                      ((0.2, 0.35, 0.02), "out of the left arm's reach"),
+                                      ((0.2, 0.35, 0.02), "out of the left arm's joint limits"),
+                                      ((-0.1, -0.15, 0.12), "out of the left arm's joint limits"),  # folded under the shoulder
                                       ((NAN, 0.0, 0.02), "not a finite")])
 def test_a_point_past_a_limit_is_refused_with_the_limit(xyz, why):
     with pytest.raises(safety.Unsafe, match=why):
@@ -66,6 +67,7 @@ T = (0.0, 0.05, 0.02)
 PAST_END = (0.78, 0.0, 0.0035)  # 18 cm past the table's end
 PAST_NEAR = (0.0, -0.7, 0.0035)  # 33 cm past its near edge
 BELOW = (0.1, -0.05, -0.01)
+FAR = (-0.58, 0.40, 0.0035)  # the far left corner, in the workspace: neither arm reaches it
 
 UNSAFE_COMMANDS = [
     (m.CagePinchDilation(id="", cage=G, pinch=(0.0, 0.05, 0.0035), separation_m=0.4, wrist_amplitude_rad=NAN), "nan"),
@@ -82,6 +84,16 @@ UNSAFE_COMMANDS = [
     (m.Shake(id="", grasp=G, place=T, amplitude_m=NAN), "nan"),
     (m.PhysicalTrace(id="", hold=PAST_NEAR, cage=G), "past the workspace"),
     (m.PhysicalTrace(id="", hold=G, cage=(0.2, -0.05, 0.0035), speed_m_s=math.inf), "inf"),
+    # inside the workspace, above the floor, but no joints within limits reach it (the far corner)
+    (m.CagePinchDilation(id="", cage=FAR, pinch=(0.0, 0.05, 0.0035), separation_m=0.4), "joint limits"),
+    (m.PartialCagePinchDilation(id="", cage=G, pinch=FAR), "joint limits"),
+    (m.ReidemeisterMove(id="", left_grasp=FAR, right_grasp=(0.2, 0.0, 0.0035)), "joint limits"),
+    (m.IncrementalReidemeisterStage(id="", left_grasp=FAR, right_grasp=(0.2, 0.0, 0.0035), stage=0), "joint limits"),
+    (m.Exposure(id="", grasp=FAR, target=T), "joint limits"),
+    (m.Exposure(id="", grasp=G, target=(-0.15, 0.42, 0.02)), "joint limits"),
+    (m.CageCageDilation(id="", a=G, b=FAR, separation_m=0.4), "joint limits"),
+    (m.Shake(id="", grasp=FAR, place=T), "joint limits"),
+    (m.PhysicalTrace(id="", hold=FAR, cage=G), "joint limits"),
 ]
 
 

@@ -266,7 +266,7 @@ def test_grasp_far_from_the_cable_closes_on_nothing(world, flat):
 
 def test_reach_and_refusal(world, flat):
     world.set_state(flat)
-    assert table_coverage() > 0.9
+    assert 0.8 < table_coverage() < 0.9  # the YuMi reach map: 84% (the reach spheres said 94%)
     assert reachable("left", [-0.3, 0.0, 0.05]) and not reachable("left", [0.55, 0.35, 0.05])
     with pytest.raises(Unreachable):
         world.move("left", [0.55, 0.35, 0.05])
