@@ -33,7 +33,8 @@ TOPICS: dict[str, dict[str, Any]] = {
     "motion": {
         "req": Union[m.PrimitiveCommand, m.Ping],
         "rep": Union[m.PrimitiveResult, m.Pong, m.ErrorReply],
-        "state": m.SimState,
+        "state": m.SimState,  # the simulated world: sim services and evaluation only
+        "robot": m.RobotState,  # the robot's joints, grippers and tool poses, every backend
         "truth": m.GroundTruth,  # evaluation only
         "stop": m.EmergencyStop,  # `sgtm stop`: every backend halts
         "stopped": m.MotionHalted,
@@ -61,7 +62,7 @@ _PERCEPTION = ("sensing", "detection", "tracing", "cagepinch")
 # bus refuses a service's publication on a key not listed here for it (services.bus), the docs'
 # picture is drawn from it (docs/architecture.md), and a test checks both against each other.
 GRAPH: dict[str, Node] = {
-    "motion": Node(publishes=("motion/rep", "motion/state", "motion/truth", "motion/stopped"),
+    "motion": Node(publishes=("motion/rep", "motion/state", "motion/robot", "motion/truth", "motion/stopped"),
                    subscribes=("motion/req", "motion/stop")),
     "sensing": Node(publishes=("sensing/rep",), subscribes=("sensing/req", "motion/state")),
     # perception services keep the frames sensing replies, to resolve requests' FrameRefs

@@ -373,6 +373,25 @@ class SimState(Message, kw_only=True, tag="SimState/1"):
     render_seed: int = 0  # lighting / noise variation of the scene
 
 
+class RobotState(Message, kw_only=True, tag="RobotState/1"):
+    """The robot after a motion, as every backend reports it (`motion/robot`): the YuMi's
+    joints (rad; per arm in chain order 1, 2, 7, 3, 4, 5, 6, services/robot/yumi.py), the
+    grippers' opening, the tool poses in the table frame (quaternions w first), the robot's
+    clock. The simulation's joints come from IK of its grippers' poses; `joints_valid[a]` is
+    False where that arm's pose has no IK solution within limits (its joints are then the
+    last solved, or zeros)."""
+
+    seq: int                    # the SimState / motion step it belongs to
+    time_s: float               # the robot's clock: simulated seconds in the sim
+    joint_names: list[str]      # 14: left arm's 7 then right arm's 7
+    joints: list[float]
+    joints_valid: tuple[bool, bool]
+    gripper_width_m: tuple[float, float]  # left, right: between the finger pads
+    gripper_mode: tuple[str, str]         # "open", "pinch", "cage"
+    tool_pos: tuple[Point3, Point3]
+    tool_quat: tuple[tuple[float, float, float, float], tuple[float, float, float, float]]
+
+
 class KnotTruth(msgspec.Struct, forbid_unknown_fields=True):
     kind: Literal["overhand", "figure8", "other"]
     arc: tuple[int, int]  # vertex index range along the cable
@@ -508,6 +527,7 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     MotionHalted,
     PrimitiveResult,
     SimState,
+    RobotState,
     GroundTruth,
     PolicyDecision,
     RolloutStatus,

@@ -1,8 +1,9 @@
 """`python -m services.motion --backend mujoco`: executes primitive commands.
 
 Backend `mujoco` owns the simulated world: after each command it publishes the world's state
-on `motion/state` (what sensing renders) and the ground truth on `motion/truth` (evaluation
-only), before it replies, so a frame asked for after the reply shows the new state.
+on `motion/state` (what sensing renders), the robot's state on `motion/robot` (joints from IK
+of the grippers' poses, services/motion/robot_state.py) and the ground truth on `motion/truth`
+(evaluation only), before it replies, so a frame asked for after the reply shows the new state.
 Backend `yumi` drives a real ABB YuMi; it is not part of this build.
 
 A command during which the physics blows up (services/world/world.py `Unstable`: a MuJoCo
@@ -41,6 +42,7 @@ class SimMotion:
     is refused until a release; each stop and release is answered on `motion/stopped`."""
 
     def __init__(self, bus: Bus, tier: int, seed: int, publish_truth: bool = True):
+        from services.motion.robot_state import RobotStateSource
         from services.world.world import World
 
         self.bus = bus
@@ -50,6 +52,7 @@ class SimMotion:
         self.moving = False  # a command is executing
         self.stop: m.EmergencyStop | None = None  # the stop in force
         self.unconfirmed: m.EmergencyStop | None = None  # a stop that came during a motion, not yet answered
+        self.robot = RobotStateSource()
         self.seq = 0  # every state published, for FrameRequest.min_state_seq
         self.since_reset = 0  # states since the last reset: the scene's look depends on it, not on seq
         self.tier, self.seed = tier, seed
@@ -70,6 +73,7 @@ class SimMotion:
         self.bus.publish("motion", "state", m.SimState(seq=self.seq, sim_time_s=float(w.sim_time), tier=self.tier,
                                                        seed=self.seed, cable=Array.of(cable), state=state,
                                                        render_seed=zlib.crc32(f"{self.seed}:{self.since_reset}".encode())))
+        self.bus.publish("motion", "robot", self.robot.state(w, self.seq))
         if self.publish_truth:
             self.bus.publish("motion", "truth", ground_truth(cable, seq=self.seq, sim_time_s=float(w.sim_time)))
         return self.seq

@@ -1,6 +1,6 @@
 """The YuMi's reach over the table as a precomputed map, so that the policy's many reach checks
 (`services.robot.reachable`) need no IK solve: for each arm, on a grid over the workspace box,
-whether `services.robot.ik.check` finds joints within limits that put the tool there pointing
+whether `services.robot.ik.solve` (seeded by its neighbour's joints) finds joints within limits that put the tool there pointing
 down. Built once (`python -m services.robot.reachmap`, a few minutes) into reachmap.npz beside
 this file; a point is reachable when all 8 grid points around it are (those of the plane it lies on,
 if it does: a lift to exactly 0.07 m reads the 0.07 m plane only; conservative, so that

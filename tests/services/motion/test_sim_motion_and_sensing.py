@@ -20,12 +20,13 @@ def cell(tmp_path_factory):
     procs.append(spawn([PY, "-m", "services.motion", "--cell", "sim", "--tier", "1", "--seed", "1000000"], endpoint=endpoint))
     procs.append(spawn([PY, "-m", "services.sensing", "--cell", "sim"], endpoint=endpoint))
     bus = Bus(endpoint, cell="sim", name="test")
-    states, truths = [], []
+    states, truths, robots = [], [], []
     bus.subscribe_typed("motion", "state", states.append)
     bus.subscribe_typed("motion", "truth", truths.append)
+    bus.subscribe_typed("motion", "robot", robots.append)
     try:
         wait_services(bus, ["motion", "sensing"], procs)
-        yield bus, states, truths
+        yield bus, states, truths, robots
     finally:
         bus.close()
         outs = [stop(p) for p in reversed(procs)]
@@ -34,9 +35,12 @@ def cell(tmp_path_factory):
 
 
 def test_reset_publishes_state_and_truth_then_sensing_renders_it(cell):
-    bus, states, truths = cell
+    bus, states, truths, robots = cell
     r = bus.call("motion", s.ResetWorld(id="", tier=2, seed=1_000_001), timeout=180)
     assert r.status == "ok" and r.state_seq >= 1
+    # the robot's state of the same step: the grippers home, both arms solved within limits
+    robot = wait_until(lambda: next((x for x in robots if x.seq == r.state_seq), None), 10, what="robot state")
+    assert robot.joints_valid == (True, True) and robot.gripper_mode == ("open", "open") and len(robot.joints) == 14
     truth = wait_until(lambda: next((t for t in truths if t.seq == r.state_seq), None), 10, what="truth")
     state = wait_until(lambda: next((x for x in states if x.seq == r.state_seq), None), 10, what="state")
     assert truth.knots == 2 and state.tier == 2 and state.seed == 1_000_001
@@ -62,7 +66,7 @@ def test_reset_publishes_state_and_truth_then_sensing_renders_it(cell):
 
 
 def test_out_of_reach_is_refused_and_nothing_moves(cell):
-    bus, states, _ = cell
+    bus, states, _, _ = cell
     before = states[-1]
     r = bus.call("motion", s.Exposure(id="", grasp=(0.0, 0.9, 0.01), target=(0.0, 0.0, 0.02)), timeout=60)
     assert r.status == "error" and "past the workspace" in r.reason and r.robot_time_s == 0.0
@@ -73,7 +77,7 @@ def test_out_of_reach_is_refused_and_nothing_moves(cell):
 
 
 def test_malformed_command_gets_error_reply(cell):
-    bus, _, _ = cell
+    bus, _, _, _ = cell
     import msgpack
 
     got = []
@@ -85,7 +89,7 @@ def test_malformed_command_gets_error_reply(cell):
 
 
 def test_reidemeister_move_over_the_bus_reports_robot_time(cell):
-    bus, states, truths = cell
+    bus, states, truths, _ = cell
     r0 = bus.call("motion", s.ResetWorld(id="", tier=1, seed=1_000_002), timeout=180)
     P = wait_until(lambda: next((x for x in states if x.seq == r0.state_seq), None), 10, what="state").cable.numpy()
     a, b = grasp(P[4]), grasp(P[-5])  # a test may aim with the true state; the policy never does
@@ -116,7 +120,7 @@ def _on_table(p) -> bool:
 
 
 def test_exposure_brings_a_hanging_end_back_onto_the_table(cell):
-    bus, states, truths = cell
+    bus, states, truths, _ = cell
     r0 = bus.call("motion", s.ResetWorld(id="", tier=1, seed=1_000_004), timeout=180)
     P = wait_until(lambda: next((x for x in states if x.seq == r0.state_seq), None), 10, what="state").cable.numpy()
     end = 0 if P[0][0] > P[-1][0] else len(P) - 1  # the end nearer the right edge
