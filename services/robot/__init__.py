@@ -59,6 +59,10 @@ def reachable(arm, xyz) -> bool | np.ndarray:
     from services.robot import reachmap
     a = arm_index(arm)
     p = np.asarray(xyz, float)
+    if p.shape == (3,):  # one point: plain Python, ~10x faster than the array path
+        x, y, z = (float(v) for v in p)
+        return (abs(x) <= TABLE_HALF_X + WORKSPACE_MARGIN + 1e-9 and abs(y) <= TABLE_HALF_Y + WORKSPACE_MARGIN + 1e-9
+                and ARM_Z_MIN - 1e-3 <= z <= ARM_Z_MAX + 1e-9 and reachmap.reachable(a, p))
     ok = _in_box(p) & reachmap.reachable(a, p)
     return bool(ok) if np.ndim(ok) == 0 else ok
 

@@ -8,6 +8,7 @@ the motion service's own IK rarely refuses what the map allowed).
 """
 from __future__ import annotations
 
+import bisect
 import functools
 import pathlib
 import sys
@@ -50,11 +51,30 @@ def load() -> np.ndarray:
     return f["ok"]
 
 
+_GRIDS = (XS.tolist(), YS.tolist(), ZS.tolist())
+
+
+def _one(ok: np.ndarray, xyz) -> bool:
+    """`reachable` for one point, in plain Python: the policy asks one point at a time, often."""
+    x, y, z = (float(v) for v in xyz)
+    if -1e-3 <= z < _GRIDS[2][0]:
+        z = _GRIDS[2][0]
+    spans = []
+    for v, g in zip((x, y, z), _GRIDS):
+        if not g[0] - 1e-9 <= v <= g[-1] + 1e-9:  # also False for a NaN
+            return False
+        i = min(max(bisect.bisect_right(g, v) - 1, 0), len(g) - 1)
+        spans.append((i,) if abs(v - g[i]) < 1e-9 else (min(i, len(g) - 2), min(i, len(g) - 2) + 1))
+    return all(ok[i, j, k] for i in spans[0] for j in spans[1] for k in spans[2])
+
+
 def reachable(arm: int, xyz) -> bool | np.ndarray:
     """Whether the map says `arm` reaches `xyz` ((3,) or (K, 3)): all 8 grid points around it
     reachable; False outside the grid."""
     ok = load()[arm]
     p = np.asarray(xyz, float)
+    if p.shape == (3,):
+        return bool(_one(ok, p))
     flat = p.reshape(-1, 3).copy()
     # between the table top and the floor level (the cable's radius above it) read the floor's:
     # the policy plans grasps on the table top; safety refuses a command below the floor

@@ -41,3 +41,16 @@ def test_table_coverage():
 @pytest.mark.slow
 def test_rebuild_equals_the_stored_map():
     assert np.array_equal(reachmap.build(log=lambda m: None), reachmap.load())
+
+
+def test_one_point_agrees_with_the_array_path():
+    rng = np.random.default_rng(5)
+    P = rng.uniform([-0.7, -0.45, -0.01], [0.7, 0.45, 0.5], (3000, 3))
+    # points on the grid's planes too, where the lookup reads one plane only
+    P[:1000, 0] = rng.choice(reachmap.XS, 1000)
+    P[500:1500, 2] = rng.choice(reachmap.ZS, 1000)
+    for arm in (0, 1):
+        many = reachable(arm, P)
+        assert many.dtype == bool and 0.2 < many.mean() < 0.8
+        assert [reachable(arm, p) for p in P] == many.tolist()
+    assert reachable(0, (float("nan"), 0.0, 0.05)) is False
