@@ -3,7 +3,7 @@
 A file holds a model's tensors, and in its metadata (string to string) the `kind` of model it
 is and, as JSON, everything the model is rebuilt from: its config, its score calibration, how
 it was trained. Torch pickles of the earlier format are converted with
-`python -m services.nets.convert_weights IN.pt OUT.safetensors`.
+`python -m sgtm.convert_weights IN.pt OUT.safetensors`.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 
 KIND = "sgtm.kind"  # the metadata key that names what model the file holds
-CONVERT = "python -m services.nets.convert_weights {path} {out}"
+CONVERT = "python -m sgtm.convert_weights {path} {out}"
 
 
 def _plain(o):

@@ -1,5 +1,5 @@
 """Weight files as safetensors (services/nets/weights.py): the shipped ones, the conversion of the
-earlier torch pickles (`python -m services.nets.convert_weights`) to models that answer bit for
+earlier torch pickles (`python -m sgtm.convert_weights`) to models that answer bit for
 bit as the pickled ones, the refusal of a pickle, and resume checkpoints read with
 `weights_only=True`."""
 
@@ -55,7 +55,7 @@ def calibration(n: int) -> list[tuple[float, np.float64]]:
 def convert(tmp_path: Path, ck: dict) -> Path:
     src, dst = tmp_path / "old.pt", tmp_path / "new.safetensors"
     torch.save(ck, src)  # as the trainers wrote them until the weights became safetensors
-    out = subprocess.run([PY, "-m", "services.nets.convert_weights", str(src), str(dst)], cwd=tmp_path,
+    out = subprocess.run([PY, "-m", "sgtm.convert_weights", str(src), str(dst)], cwd=tmp_path,
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     return dst
@@ -114,11 +114,11 @@ def test_an_old_cagepinch_pickle_converts_to_an_ensemble_that_answers_bit_for_bi
 def test_a_pickle_is_refused_with_the_command_that_converts_it(tmp_path):
     old = tmp_path / "detector.pt"
     torch.save({"config": {}, "state_dict": {}, "calibration": {}}, old)
-    with pytest.raises(ValueError, match=r"torch pickle.*python -m services.nets.convert_weights .*detector.pt .*detector.safetensors"):
+    with pytest.raises(ValueError, match=r"torch pickle.*python -m sgtm.convert_weights .*detector.pt .*detector.safetensors"):
         detection_model.load(old)
     with pytest.raises(ValueError, match="holds 'detector' weights, not 'cagepinch'"):
         cagepinch_model.load(detection_model.WEIGHTS)
-    out = subprocess.run([PY, "-m", "services.nets.convert_weights", str(detection_model.WEIGHTS), str(tmp_path / "x.safetensors")],
+    out = subprocess.run([PY, "-m", "sgtm.convert_weights", str(detection_model.WEIGHTS), str(tmp_path / "x.safetensors")],
                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
     assert out.returncode == 1 and out.stderr.startswith("convert_weights: ") and "Traceback" not in out.stderr
 

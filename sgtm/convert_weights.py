@@ -1,6 +1,6 @@
 """Convert a torch-pickle weight file of the earlier format to safetensors:
 
-    python -m services.nets.convert_weights IN.pt OUT.safetensors
+    python -m sgtm.convert_weights IN.pt OUT.safetensors
 
 IN is any weight file the trainers wrote with torch.save (`sgtm train detection`, `verifier`,
 `cagepinch`); which of the three it is, is read from its keys. The pickle is read with
@@ -77,7 +77,7 @@ def convert(src: str | Path, dst: str | Path) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m services.nets.convert_weights", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="python -m sgtm.convert_weights", description=__doc__.split("\n\n")[0])
     p.add_argument("src", metavar="IN.pt", help="a torch-pickle weight file of the trainers")
     p.add_argument("dst", metavar="OUT.safetensors")
     args = p.parse_args(argv)
