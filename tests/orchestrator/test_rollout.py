@@ -142,13 +142,14 @@ def test_same_tier_and_seed_give_the_same_rollout(cell, first):
 
 def test_replay_regress_of_a_fresh_recording_shows_no_difference(cell, first):
     endpoint, *_ = cell
-    _, rec = first
+    report, rec = first
     out = subprocess.run([PY, "-m", "sgtm", "replay", "regress", str(rec), "--bus", endpoint, "--json"],
                          cwd=REPO, capture_output=True, text=True, timeout=300)
     d = json.loads(out.stdout)
     assert out.returncode == 0, out.stdout + out.stderr[-2000:]
-    assert d["differences"] == 0 and d["missing_replies"] == 0 and d["requests"] >= 5
-    assert set(d["per_service"]) == {"detection", "tracing", "cagepinch"}
+    # every perception call of the rollout re-run (their frames by reference, resolved from the recording)
+    assert d["differences"] == 0 and d["missing_replies"] == 0
+    assert d["per_service"] == {s: report["calls"][s] for s in ("detection", "tracing", "cagepinch")}
 
 
 def test_rerun_export_verifies(cell, first):
