@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 
+import msgspec
 import numpy as np
 
 from schemas import Array
@@ -53,8 +54,6 @@ def _on_grid(d: np.ndarray, unit: float) -> bool:
 def sensed(f: m.CameraFrame) -> m.CameraFrame:
     """A frame as the sensing service sends it (image and depth on the wire, its digest), from
     one made otherwise (the held-out states `sgtm eval perception` keeps)."""
-    import msgspec
-
     if f.depth_unit == 0.0 and f.depth.dtype == "<f4":
         d, unit = depth_on_wire(f.depth.numpy())
         f = msgspec.structs.replace(f, depth=Array.of(d), depth_unit=unit, digest="")
@@ -76,6 +75,4 @@ def digest(f: m.CameraFrame) -> str:
 
 
 def with_digest(f: m.CameraFrame) -> m.CameraFrame:
-    import msgspec
-
     return msgspec.structs.replace(f, digest=digest(f))

@@ -14,19 +14,6 @@ from services.bus import Bus, BusError, BusTimeout, MissingServices, RemoteError
 from tests.conftest import PY, REPO, spawn, stop
 
 
-@pytest.fixture
-def echo(router):
-    p = spawn([PY, "-m", "tests.echo_service", "--cell", "t"], endpoint=router)
-    bus = Bus(router, cell="t", name="caller")
-    try:
-        bus.wait_for(["echo"], timeout=20)
-        yield bus
-    finally:
-        bus.close()
-        out = stop(p)
-        assert p.returncode == 0, out
-
-
 def test_request_reply_round_trip(echo):
     for seed in range(5):
         r = echo.call("echo", s.ResetWorld(id="", tier=1, seed=seed), timeout=5)

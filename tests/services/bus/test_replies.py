@@ -5,12 +5,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import pytest
 
 import schemas as s
-from services.bus import Bus
 from services.bus.replies import ReplyCache
-from tests.conftest import PY, spawn, stop
 
 
 def test_the_cache_keeps_the_newest_within_count_and_bytes():
@@ -34,25 +31,12 @@ def rss_mb(pid: int) -> float:
     return (kb["VmRSS"] - kb.get("RssShmem", 0)) / 1024
 
 
-@pytest.fixture
-def echo(router):
-    p = spawn([PY, "-m", "tests.echo_service", "--cell", "t"], endpoint=router)
-    bus = Bus(router, cell="t", name="caller")
-    try:
-        bus.wait_for(["echo"], timeout=20)
-        yield bus, p
-    finally:
-        bus.close()
-        out = stop(p)
-        assert p.returncode == 0, out
-
-
-def test_big_pings_do_not_pile_up_in_the_service(echo):
+def test_big_pings_do_not_pile_up_in_the_service(echo_process):
     """Two rounds of eight 16 MB Pings, each answered by a 16 MB Pong. The first round settles
     the process (its allocator keeps freed memory); the second adds next to nothing, as the
     cache holds at most 32 MB of replies. It kept 64 replies of any size before: 128 MB more
     for the second round."""
-    bus, p = echo
+    bus, p = echo_process
 
     def round_of_pings(tag: str) -> float:
         for i in range(8):
