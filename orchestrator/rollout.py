@@ -45,7 +45,7 @@ class BusCell:
     def __init__(self, bus: Bus, perception_charge_s: float = 1.0, retries: int = 2,
                  on_decision: Callable[[m.PolicyDecision], None] | None = None,
                  on_motion: Callable[[m.PrimitiveResult], None] | None = None,
-                 timeouts: dict[str, float] | None = None, revive_s: float = 20.0):
+                 timeouts: dict[str, float] | None = None, revive_s: float = 20.0, frame_refs: bool = True):
         self.bus, self.charge, self.retries = bus, perception_charge_s, retries
         self.timeouts = TIMEOUT_S | (timeouts or {})
         self.revive_s = revive_s
@@ -53,7 +53,7 @@ class BusCell:
         self.robot_time_s = 0.0
         self.state_seq = 0
         self.calls: Counter = Counter()
-        self.frame_refs = True  # perception requests refer to sensing's frames (False: carry them)
+        self.frame_refs = frame_refs  # perception requests refer to sensing's frames (False: carry them)
 
     def call(self, service: str, request: m.Message):
         # one id and stamp for every retry: the service answers a repeat without acting again
@@ -208,8 +208,8 @@ def run_rollout(bus: Bus, req: m.RunRollout, publish: bool = True, retries: int 
     truth = TruthTracker(bus)
     knots: list[tuple[float, int]] = []
     cell = BusCell(bus, req.perception_charge_s, retries=retries, revive_s=revive_s,
-                   on_decision=(lambda d: bus.publish("orchestrator", "decision", d)) if publish else None)
-    cell.frame_refs = not inline_frames
+                   on_decision=(lambda d: bus.publish("orchestrator", "decision", d)) if publish else None,
+                   frame_refs=not inline_frames)
 
     def status(state: str, step: int, detail: str = "") -> None:
         if publish:
