@@ -16,7 +16,7 @@ from tests.conftest import PY, REPO, free_port, processes_on, spawn, stop, wait_
 FAKES = ("sensing", "detection", "tracing", "cagepinch")
 
 
-def compose_file(path, reset_delay_s: float) -> str:
+def compose_file(path, reset_delay_s: float, gate: str | None = None) -> str:
     def entry(name, command, depends=("bus",)):
         return (f"  {name}:\n    command: {command}\n    environment: {{PYTHONPATH: '{REPO}'}}\n"
                 f"    depends_on: [{', '.join(depends)}]\n    restart: on-failure\n")
@@ -27,13 +27,16 @@ def compose_file(path, reset_delay_s: float) -> str:
     for name in FAKES:
         text += entry(name, f"[python, -m, tests.fake_service, {name}]")
     text += entry("orchestrator", "[python, -m, orchestrator, --retries, '0']", ("motion", *FAKES))
+    if gate:  # up only when the test makes the file: the run's own request waits for it
+        text += entry("gate", f"[python, -m, tests.gate_service, gate, '{gate}']", ("orchestrator",))
     path.write_text(text)
     return str(path)
 
 
 def test_a_run_that_started_the_services_waits_out_another_clients_rollout(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    compose = compose_file(tmp_path / "compose.yaml", reset_delay_s=6.0)
+    gate = tmp_path / "other_client_admitted"
+    compose = compose_file(tmp_path / "compose.yaml", reset_delay_s=6.0, gate=str(gate))
     a = spawn([PY, "-m", "sgtm", "run", "--tier", "1", "--seed", "1000000", "--bus", endpoint,
                "--compose", compose, "--record", str(tmp_path / "a.mcap"), "--wait", "120"],
               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -41,7 +44,8 @@ def test_a_run_that_started_the_services_waits_out_another_clients_rollout(tmp_p
         wait_router(endpoint, timeout=120)
         with Bus(endpoint, cell="default", name="other") as b:
             # the other client's request, sent again and again (a retry: the same bytes) from before
-            # the orchestrator is up, so that it is admitted before the run's own request
+            # the orchestrator is up; the run sends its own only after the gate opens, once this one
+            # has been admitted
             req = m.RunRollout(id=b.next_id(), stamp_ns=codec.now_ns(), tier=2, seed=1_000_022)
             mine = threading.Event()
             reports: list = []
@@ -52,6 +56,7 @@ def test_a_run_that_started_the_services_waits_out_another_clients_rollout(tmp_p
                 assert time.monotonic() < deadline and a.poll() is None, "the other client's rollout never started"
                 b.put(b.key("orchestrator", "req"), codec.encode(req))
                 time.sleep(0.05)
+            gate.touch()
             out, err = a.communicate(timeout=180)
             a_exit = time.monotonic()
             assert reports, "the other client's rollout got no report"
