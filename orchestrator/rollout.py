@@ -52,6 +52,7 @@ class BusCell:
         self.on_decision, self.on_motion = on_decision, on_motion
         self.robot_time_s = 0.0
         self.state_seq = 0
+        self.epoch = ""  # the motion service's, from the reply to the reset (services/motion/service.py)
         self.calls: Counter = Counter()
         self.frame_refs = frame_refs  # perception requests refer to sensing's frames (False: carry them)
 
@@ -82,7 +83,7 @@ class BusCell:
     # --- the policy's Cell -------------------------------------------------------------------
 
     def frame(self) -> m.CameraFrame:
-        return self.call("sensing", m.FrameRequest(id="", min_state_seq=self.state_seq))
+        return self.call("sensing", m.FrameRequest(id="", min_state_seq=self.state_seq, epoch=self.epoch))
 
     def detect(self, frame: m.CameraFrame, threshold: float | None = None) -> m.DetectResult:
         return self._perceive("detection", frame, lambda f: m.DetectRequest(id="", frame=f, threshold=threshold))
@@ -109,10 +110,16 @@ class BusCell:
                 log.warning("%s; sending the frame inline", e)
         return self.call(service, request(frame))
 
-    def move(self, command: m.Message) -> m.PrimitiveResult:
+    def move(self, command: m.MotionCommand) -> m.PrimitiveResult:
+        if not isinstance(command, m.ResetWorld):  # planned on the world of the rollout's reset
+            command = msgspec.structs.replace(command, epoch=self.epoch)
         r = self.call("motion", command)
         if r.status == "error" and r.reason.startswith("halted"):  # an emergency stop ends the rollout
             raise SystemFailure(f"motion {r.reason}")
+        if isinstance(command, m.ResetWorld):
+            self.epoch = r.epoch
+        elif self.epoch and r.epoch != self.epoch:  # a restarted motion service holds another world
+            raise SystemFailure(f"motion {r.reason if r.reason.startswith('restarted') else 'restarted: another epoch'}")
         self.robot_time_s += r.robot_time_s
         self.state_seq = max(self.state_seq, r.state_seq)
         if self.on_motion:
@@ -125,10 +132,12 @@ class BusCell:
 
 
 class TruthTracker:
-    """The world's ground truth by state sequence number (evaluation only)."""
+    """The world's ground truth by state sequence number (evaluation only), of the motion
+    epoch `epoch` (the rollout's reset's: a restarted motion service numbers its own states)."""
 
     def __init__(self, bus: Bus):
-        self.by_seq: dict[int, m.GroundTruth] = {}
+        self.by_seq: dict[tuple[str, int], m.GroundTruth] = {}
+        self.epoch = ""
         self.cv = threading.Condition()
         self.sub = bus.subscribe_typed("motion", "truth", self._on_truth)
 
@@ -137,20 +146,20 @@ class TruthTracker:
 
     def _on_truth(self, gt: m.GroundTruth) -> None:
         with self.cv:
-            self.by_seq[gt.seq] = gt
+            self.by_seq[(gt.epoch, gt.seq)] = gt
             self.cv.notify_all()
 
     def get(self, seq: int, timeout: float = 10.0) -> m.GroundTruth:
         with self.cv:
-            if not self.cv.wait_for(lambda: seq in self.by_seq, timeout):
+            if not self.cv.wait_for(lambda: (self.epoch, seq) in self.by_seq, timeout):
                 raise SystemFailure(f"no ground truth for world state {seq} from motion within {timeout:g} s")
-            return self.by_seq[seq]
+            return self.by_seq[(self.epoch, seq)]
 
     def any_within(self, seq: int, timeout: float) -> bool:
         """Whether the ground truth of state `seq` comes within `timeout` s: the simulated motion
         service publishes it before it replies; a real cell's never does."""
         with self.cv:
-            return self.cv.wait_for(lambda: seq in self.by_seq, timeout)
+            return self.cv.wait_for(lambda: (self.epoch, seq) in self.by_seq, timeout)
 
 
 def make_policy(cell, name: str, seed: int, settings: dict | None = None) -> Policy:
@@ -227,6 +236,7 @@ def run_rollout(bus: Bus, req: m.RunRollout, publish: bool = True, retries: int 
         if r.status != "ok":
             raise SystemFailure(f"reset refused: {r.reason}")
         cell.robot_time_s = 0.0  # the reset is not part of the rollout
+        truth.epoch = r.epoch
         has_truth = truth.any_within(r.state_seq, TRUTH_WAIT_S)
         if has_truth:
             final = truth.get(r.state_seq)

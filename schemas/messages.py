@@ -69,6 +69,7 @@ class Intrinsics(msgspec.Struct, forbid_unknown_fields=True):
 class FrameRequest(Message, kw_only=True, tag="FrameRequest/1"):
     id: str
     min_state_seq: int = 0  # simulated source: render a world state at least this new
+    epoch: str = ""  # simulated source: of this motion epoch (a restarted motion's world is another one)
 
 
 class CameraFrame(Message, kw_only=True, tag="CameraFrame/1"):
@@ -198,7 +199,16 @@ class CagePinchResult(Message, kw_only=True, tag="CagePinchResult/1"):
 Arm = Literal["left", "right"]
 
 
-class CagePinchDilation(Message, kw_only=True, tag="CagePinchDilation/1"):
+class MotionCommand(Message, kw_only=True):
+    """What every primitive (and ResetWorld) carries besides its own fields: `epoch`, the motion
+    service's epoch the command was planned in (its reset's reply gave it). A motion service
+    started since then (a restart after a crash) holds another world and refuses the command;
+    "" is served by any (a client that never reset)."""
+
+    epoch: str = ""
+
+
+class CagePinchDilation(MotionCommand, kw_only=True, tag="CagePinchDilation/1"):
     """Cage one point, pinch another, pull apart to `separation_m` with the wrist's sinusoidal
     motion, then lay the cable down forward."""
 
@@ -213,7 +223,7 @@ class CagePinchDilation(Message, kw_only=True, tag="CagePinchDilation/1"):
     layout_forward_m: float = 0.15
 
 
-class PartialCagePinchDilation(Message, kw_only=True, tag="PartialCagePinchDilation/1"):
+class PartialCagePinchDilation(MotionCommand, kw_only=True, tag="PartialCagePinchDilation/1"):
     """Like CagePinchDilation but pulled only `extra_m` beyond the starting separation."""
 
     id: str
@@ -224,7 +234,7 @@ class PartialCagePinchDilation(Message, kw_only=True, tag="PartialCagePinchDilat
     lift_m: float = 0.03
 
 
-class ReidemeisterMove(Message, kw_only=True, tag="ReidemeisterMove/1"):
+class ReidemeisterMove(MotionCommand, kw_only=True, tag="ReidemeisterMove/1"):
     """Grasp near both ends, lift up and out into a large U, lay it out in a wide U (SGTM 2.0).
     `layout` False is SGTM 1.0's move: pulled apart low over the table (`lift_m` as low as
     2 cm) and let go where the arms stand."""
@@ -237,7 +247,7 @@ class ReidemeisterMove(Message, kw_only=True, tag="ReidemeisterMove/1"):
     layout: bool = True
 
 
-class IncrementalReidemeisterStage(Message, kw_only=True, tag="IncrementalReidemeisterStage/1"):
+class IncrementalReidemeisterStage(MotionCommand, kw_only=True, tag="IncrementalReidemeisterStage/1"):
     """One stage of a Reidemeister move cut into `n_stages`; the policy looks between stages.
     Stage 0 grasps; the last stage lays the cable out and releases."""
 
@@ -250,7 +260,7 @@ class IncrementalReidemeisterStage(Message, kw_only=True, tag="IncrementalReidem
     spread_m: float = 0.9
 
 
-class Exposure(Message, kw_only=True, tag="Exposure/1"):
+class Exposure(MotionCommand, kw_only=True, tag="Exposure/1"):
     """Pull a segment that leaves the workspace toward `target`."""
 
     id: str
@@ -259,7 +269,7 @@ class Exposure(Message, kw_only=True, tag="Exposure/1"):
     arm: Optional[Arm] = None
 
 
-class CageCageDilation(Message, kw_only=True, tag="CageCageDilation/1"):
+class CageCageDilation(MotionCommand, kw_only=True, tag="CageCageDilation/1"):
     """SGTM 1.0's untangling: both grippers cage the cable (it slides through both), lift and
     pull apart to `separation_m`, lay it down where they stand."""
 
@@ -270,7 +280,7 @@ class CageCageDilation(Message, kw_only=True, tag="CageCageDilation/1"):
     lift_m: float = 0.03
 
 
-class Shake(Message, kw_only=True, tag="Shake/1"):
+class Shake(MotionCommand, kw_only=True, tag="Shake/1"):
     """SGTM 1.0's randomized reset: pinch the cable at `grasp`, lift it, shake it in `cycles`
     horizontal strokes of `amplitude_m` in directions drawn from `seed`, lay it down at
     `place` and let go."""
@@ -286,7 +296,7 @@ class Shake(Message, kw_only=True, tag="Shake/1"):
     arm: Optional[Arm] = None
 
 
-class PhysicalTrace(Message, kw_only=True, tag="PhysicalTrace/1"):
+class PhysicalTrace(MotionCommand, kw_only=True, tag="PhysicalTrace/1"):
     """SGTM 1.0's termination check: the cable run through a cage from one end to the other.
     One gripper pinches it at `hold` (by an endpoint), the other cages it at `cage` (a little
     further along) and stays; the pinching gripper pulls the cable through the cage in strokes
@@ -333,7 +343,7 @@ class MotionHalted(Message, kw_only=True, tag="MotionHalted/1"):
     detail: str = ""
 
 
-class ResetWorld(Message, kw_only=True, tag="ResetWorld/1"):
+class ResetWorld(MotionCommand, kw_only=True, tag="ResetWorld/1"):
     """Reset the (simulated) world to the initial state of (tier, seed)."""
 
     id: str
@@ -362,6 +372,7 @@ class PrimitiveResult(Message, kw_only=True, tag="PrimitiveResult/1"):
     robot_time_s: float = 0.0  # duration of the motion at the robot's speeds
     grasped: list[bool] = []  # per grasp attempted, whether it closed on cable
     state_seq: int = 0  # the SimState published after this motion (simulated backend)
+    epoch: str = ""  # the motion service's epoch: one per process start (MotionCommand.epoch)
     slide: Optional[SlideOutcome] = None  # a PhysicalTrace's outcome
 
 
@@ -378,6 +389,7 @@ class SimState(Message, kw_only=True, tag="SimState/1"):
     cable: Array  # N x 3 float64 vertex positions, world frame
     state: dict[str, Array]  # everything World.set_state needs to restore the world exactly
     render_seed: int = 0  # lighting / noise variation of the scene
+    epoch: str = ""  # the motion process that published it (PrimitiveResult.epoch)
 
 
 class RobotState(Message, kw_only=True, tag="RobotState/1"):
@@ -422,6 +434,7 @@ class GroundTruth(Message, kw_only=True, tag="GroundTruth/1"):
     endpoints_visible: list[bool] = []
     outside_workspace: float = 0.0  # share of the cable off the reachable workspace
     untangled: bool = False
+    epoch: str = ""  # the motion process that published it (PrimitiveResult.epoch)
 
 
 # --- policy ---------------------------------------------------------------------------------

@@ -96,8 +96,8 @@ def print_report(r: m.RolloutReport, out=sys.stdout) -> None:
 def run(args) -> int:
     from orchestrator.rollout import report_json
     from sgtm.compose import ComposeError
-    from sgtm.stack import NEEDED, Stack, StackError, interrupt_on_sigterm, running, start_recorder
-    from services.bus import Bus, BusError, RemoteError
+    from sgtm.stack import NEEDED, Stack, StackError, drain, interrupt_on_sigterm, running, start_recorder
+    from services.bus import Bus, BusError, RemoteError, ServiceGone
 
     if args.seed < 0:
         print("sgtm run: --seed must be >= 0", file=sys.stderr)
@@ -119,12 +119,14 @@ def run(args) -> int:
     Path(record).parent.mkdir(parents=True, exist_ok=True)
     router, alive = running(endpoint, cell)
     stack = recorder = None
+    recorder_lost = ""
     interrupt_on_sigterm()
     try:
         if router and set(NEEDED) <= alive:
             print(f"sgtm run: using the services running in cell {cell!r}; recording to {record}", file=sys.stderr)
             recorder = start_recorder(endpoint, cell, record)
             _wait_recording(recorder)
+            drain(recorder.stderr)
         elif alive:
             print(f"sgtm run: cell {cell!r} runs only {', '.join(sorted(alive))}; missing "
                   f"{', '.join(sorted(set(NEEDED) - alive))} (stop it, or start the rest with `sgtm up`)", file=sys.stderr)
@@ -154,6 +156,10 @@ def run(args) -> int:
                 return 1
             finally:
                 progress.close()
+            recorder_lost = _recorder_lost(recorder, stack, record)
+    except ServiceGone as e:  # the orchestrator died with the rollout: nothing will report it
+        print(f"sgtm run: the rollout ended as a system failure (D): {e}", file=sys.stderr)
+        return 1
     except (BusError, StackError) as e:
         print(f"sgtm run: {e}", file=sys.stderr)
         return 1
@@ -179,7 +185,24 @@ def run(args) -> int:
     else:
         print_report(report)
         print(f"recorded to {record}")
+    if recorder_lost:
+        print(f"sgtm run: {recorder_lost}", file=sys.stderr)
+        return 1
     return 0 if report.state != "error" else 1
+
+
+def _recorder_lost(recorder, stack, record: str) -> str:
+    """What became of the recording when the recorder this run started died during the rollout
+    ("" when it did not): a recorder of its own is not restarted (the file is cut); compose's is
+    restarted by the launcher, and each restart writes a new file beside the first."""
+    if recorder is not None and recorder.poll() is not None:
+        return (f"the recorder died during the rollout (exit code {recorder.returncode}): {record} holds only "
+                f"what it wrote before (at most its last second lost before it died; nothing after)")
+    if stack is not None and (n := stack.recorder_deaths()):
+        stem = Path(record).with_suffix("")
+        return (f"the recorder died {n} time(s) during the rollout and was restarted: the rollout is split across "
+                f"{record} and the files beside it ({stem}-N.mcap), with what was sent while it restarted lost")
+    return ""
 
 
 def _wait_recording(proc, timeout: float = 30.0) -> None:

@@ -56,6 +56,11 @@ class Stack:
                 raise StackError(f"the services did not come up (log {self.log_path}):\n{tail}")
         return self
 
+    def recorder_deaths(self) -> int:
+        """How often the cell's recorder exited while it ran (each restart writes a new file)."""
+        return sum(c.restarts + (c.proc is not None and c.proc.poll() is not None)
+                   for c in self.launcher.children if c.entry.name == "recorder")
+
     def stop(self) -> None:
         self.launcher.stopping.set()
         self.thread.join(120)
@@ -78,3 +83,8 @@ def start_recorder(endpoint: str, cell: str, record: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "sgtm", "record", "--out", record, "--keys",
                              keys.cell_prefix(cell)], env=os.environ | {"SGTM_BUS": endpoint, "SGTM_CELL": cell},
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def drain(stream) -> None:
+    """Read a child's pipe to its end in a thread, so that its writes never block on a full pipe."""
+    threading.Thread(target=lambda: [None for _ in iter(stream.readline, b"")], daemon=True).start()

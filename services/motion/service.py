@@ -12,6 +12,12 @@ so the rollout ends as a system failure (D); the world's state is invalid from t
 never published (no frame, no ground truth of it) and every command but a ResetWorld is
 answered failed until a reset succeeds.
 
+Each process start is a new epoch (a random token): its states, ground truth and replies carry
+it, and a command planned in another epoch (`MotionCommand.epoch`, from the reply to the
+rollout's reset) is refused before anything moves. So a motion service restarted after a crash,
+which holds its default world again, never serves the rollout it did not reset: sensing and the
+runner see the new epoch, and the rollout ends as a system failure (D).
+
 Tests force a blow-up with SGTM_TEST_BLOWUP=N[:V]: at the Nth command (the ResetWorlds
 counted), V m/s (default 1e12, past MuJoCo's own limit) are added to every cable velocity at
 the next physics step.
@@ -22,6 +28,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import secrets
 import threading
 import time
 import zlib
@@ -58,6 +65,7 @@ class SimMotion:
         self.tier, self.seed = tier, seed
         self.invalid = ""  # why the world's state is invalid (a blow-up), "" while it is valid
         self.commands = 0
+        self.epoch = secrets.token_hex(6)  # this process's world: another after a restart
         self.blowup = _blowup(os.environ.get("SGTM_TEST_BLOWUP", ""))
         self.world.reset(tier, seed)
         self.publish_state()
@@ -72,10 +80,12 @@ class SimMotion:
         state = {k: Array.of(np.asarray(v)) for k, v in w.get_state().items()}
         self.bus.publish("motion", "state", m.SimState(seq=self.seq, sim_time_s=float(w.sim_time), tier=self.tier,
                                                        seed=self.seed, cable=Array.of(cable), state=state,
-                                                       render_seed=zlib.crc32(f"{self.seed}:{self.since_reset}".encode())))
+                                                       render_seed=zlib.crc32(f"{self.seed}:{self.since_reset}".encode()),
+                                                       epoch=self.epoch))
         self.bus.publish("motion", "robot", self.robot.state(w, self.seq))
         if self.publish_truth:
-            self.bus.publish("motion", "truth", ground_truth(cable, seq=self.seq, sim_time_s=float(w.sim_time)))
+            truth = ground_truth(cable, seq=self.seq, sim_time_s=float(w.sim_time))
+            self.bus.publish("motion", "truth", msgspec.structs.replace(truth, epoch=self.epoch))
         return self.seq
 
     def on_stop(self, stop: m.EmergencyStop) -> None:
@@ -108,9 +118,13 @@ class SimMotion:
         with self.lock:
             if self.stop is not None:
                 s = self.stop
-                return m.PrimitiveResult(id=cmd.id, primitive=tag, status="error", state_seq=self.seq,
+                return m.PrimitiveResult(id=cmd.id, primitive=tag, status="error", state_seq=self.seq, epoch=self.epoch,
                                          reason=f"halted: emergency stop in force ({s.reason or 'no reason given'}; "
                                                 f"`sgtm stop --release` releases it)")
+            if cmd.epoch and cmd.epoch != self.epoch:
+                return m.PrimitiveResult(id=cmd.id, primitive=tag, status="error", state_seq=self.seq, epoch=self.epoch,
+                                         reason=f"restarted: this motion service (epoch {self.epoch}) started after the "
+                                                f"reset the command was planned on (epoch {cmd.epoch}); that world is gone")
             if self.invalid and not isinstance(cmd, m.ResetWorld):
                 raise WorldInvalid(f"the world's state is invalid since a blow-up ({self.invalid}); "
                                    f"only a ResetWorld is served")
@@ -138,7 +152,7 @@ class SimMotion:
         log.info("%s %s: %s %.2f s%s", cmd.id, result.primitive, result.status, result.robot_time_s,
                  f" ({result.reason})" if result.reason else "")
         seq = self.publish_state()  # what the arms left, halted or not
-        return msgspec.structs.replace(result, state_seq=seq)
+        return msgspec.structs.replace(result, state_seq=seq, epoch=self.epoch)
 
 
 class WorldInvalid(RuntimeError):

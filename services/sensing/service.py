@@ -5,7 +5,9 @@ at least as new as the request's `min_state_seq`); the same state renders the sa
 wait is bounded by what motion has published: motion publishes a state before it replies, so
 the state a client asks for is here, or the next one in flight, within milliseconds; a request
 for a state further ahead is refused at once, and the next one is waited for at most `wait_s`
-(5 s), so no request holds sensing's one worker longer.
+(5 s), so no request holds sensing's one worker longer. A state of another motion epoch (a
+motion service restarted: services/motion/service.py) replaces the latest whatever its number,
+and a request of an epoch that is no longer the motion's is refused at once: its world is gone.
 Source `files` serves the images of a folder in name order, looping: `*.png`/`*.jpg` with an
 optional depth beside each (`<stem>_depth.npy` in metres, or `<stem>_depth.png` in mm) and the
 camera in `camera.json` ({"fx", "fy", "cx", "cy", "world_from_camera": 4x4}).
@@ -43,18 +45,26 @@ class SimSensing:
 
     def _on_state(self, state: m.SimState) -> None:
         with self.cv:
-            if self.latest is None or state.seq >= self.latest.seq:
+            # a new epoch is a restarted motion service: its (lower) numbers count from its own start
+            if self.latest is None or state.epoch != self.latest.epoch or state.seq >= self.latest.seq:
                 self.latest = state
             self.cv.notify_all()
+
+    def _gone(self, req: m.FrameRequest) -> bool:
+        return bool(req.epoch) and self.latest is not None and self.latest.epoch != req.epoch
 
     def __call__(self, req: m.FrameRequest) -> m.CameraFrame:
         with self.cv:
             newest = self.latest.seq if self.latest is not None else 0
-            if req.min_state_seq > newest + 1:  # not even in flight: waiting would only hold the worker
+            if not self._gone(req) and req.min_state_seq > newest + 1:  # not even in flight: waiting would only hold the worker
                 raise ValueError(f"no world state >= {req.min_state_seq} is coming: motion has published up to "
                                  f"{newest or 'none yet'} (a client asks for the state_seq of a motion's reply)")
-            ok = self.cv.wait_for(lambda: self.latest is not None and self.latest.seq >= req.min_state_seq, self.wait_s)
+            ok = self.cv.wait_for(lambda: self._gone(req) or (self.latest is not None and self.latest.seq >= req.min_state_seq),
+                                  self.wait_s)
             state = self.latest
+            if self._gone(req):
+                raise ValueError(f"motion restarted: its world (epoch {state.epoch}) is not the one of the request "
+                                 f"(epoch {req.epoch}), which is gone")
         if not ok:
             have = "none" if state is None else state.seq
             raise TimeoutError(f"no world state >= {req.min_state_seq} from motion within {self.wait_s:g} s (have {have})")

@@ -1,0 +1,203 @@
+"""Every process of a cell SIGKILLed mid-rollout under `sgtm up` (the real compose.yaml, real
+services), each with its stated outcome and its seconds (printed; `pytest -m slow -s
+tests/test_kills.py` shows them):
+- detection, tracing, cage-pinch: restarted by `sgtm up`, the call retried, the rollout goes on;
+- the recorder: restarted, into a new file beside the first, the rollout goes on;
+- motion: holds the world, not restored; the restarted one (a new epoch) refuses the rollout's
+  next command and the rollout ends as D; the next rollout is served on a fresh reset;
+- sensing: renders motion's latest state, which a restarted sensing has not got: D;
+- the orchestrator: its client is told D (the orchestrator's liveliness is lost);
+- the router: restarted; every service reconnects by itself.
+Each outcome within 60 s of the kill."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+
+import pytest
+
+from schemas import codec
+from schemas import messages as m
+from services.bus import Bus, BusError
+from tests.conftest import free_port, wait_until
+from tests.up import Up
+
+pytestmark = pytest.mark.slow
+
+CELL, TIER, SEED = "kills", 1, 1_000_003  # the first step of this seed calls every service
+NEEDED = ["motion", "sensing", "detection", "tracing", "cagepinch", "orchestrator"]
+OUTCOME_S = 60.0
+
+
+@pytest.fixture(scope="module")
+def up(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("kills")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    u = Up(endpoint, str(tmp / "kills.mcap"), cell=CELL, env={"SGTM_TORCH_THREADS": "1", "MUJOCO_GL": "egl"})
+    u.endpoint, u.tmp = endpoint, tmp
+    try:
+        u.wait_ready(timeout=240)
+        yield u
+    finally:
+        if u.p.poll() is None:
+            u.stop()
+
+
+@pytest.fixture
+def bus(up):
+    with Bus(up.endpoint, cell=CELL, name="test") as b:
+        b.wait_for(NEEDED, timeout=120)  # the last test's kill restarted
+        yield b
+
+
+class Rollout:
+    """One RunRollout in a thread: its report, or the bus error that ended the call."""
+
+    def __init__(self, bus: Bus, steps: int):
+        self.result: m.RolloutReport | BusError | None = None
+        self.ended_at = 0.0
+        req = m.RunRollout(id="", tier=TIER, seed=SEED, max_steps=steps)
+        threading.Thread(target=self._run, args=(bus, req), daemon=True).start()
+
+    def _run(self, bus, req) -> None:
+        try:
+            self.result = bus.call("orchestrator", req, timeout=900, watch_s=5.0)
+        except BusError as e:
+            self.result = e
+        self.ended_at = time.monotonic()
+
+    def wait(self, timeout: float):
+        wait_until(lambda: self.result is not None, timeout, every=0.2, what="the rollout's end")
+        return self.result
+
+
+def kill_on_request(up: Up, bus: Bus, service: str, skip=lambda msg: False, process: str | None = None) -> float:
+    """SIGKILL `process` (default the service) on the first request to `service` that `skip`
+    passes: the call is in flight. Returns the kill's monotonic time."""
+    seen = threading.Event()
+
+    def on_req(sample) -> None:
+        try:
+            msg = codec.decode(sample.payload.to_bytes(), m.AnyMessage)
+        except Exception:
+            return
+        if not skip(msg) and not seen.is_set():
+            seen.set()
+            os.kill(up.pids()[process or service], signal.SIGKILL)
+
+    sub = bus.subscribe_samples(bus.key(service, "req"), on_req)
+    try:
+        assert seen.wait(300), f"no request to {service}"
+    finally:
+        sub.undeclare()
+    return time.monotonic()
+
+
+def restarted(up: Up, name: str, old_pid: int) -> None:
+    wait_until(lambda: up.pids()[name] != old_pid, 30, what=f"{name} restarted")
+
+
+@pytest.mark.parametrize("service", ["detection", "tracing", "cagepinch"])
+def test_a_killed_perception_service_is_restarted_and_the_rollout_goes_on(up, bus, service):
+    pid = up.pids()[service]
+    replies: list[float] = []
+    bus.subscribe_samples(bus.key(service, "rep"), lambda s: replies.append(time.monotonic()))
+    run = Rollout(bus, steps=2)
+    killed = kill_on_request(up, bus, service)
+    report = run.wait(600)
+    restarted(up, service, pid)
+    assert isinstance(report, m.RolloutReport), report
+    assert report.state == "cut" and report.failure_mode is None, report.detail
+    stall = min(t for t in replies if t > killed) - killed
+    print(f"\n{service} killed mid-call: answered again after {stall:.1f} s; the rollout went on ({report.state})")
+    assert stall < OUTCOME_S
+
+
+def test_a_killed_recorder_is_restarted_into_a_file_beside_and_the_rollout_goes_on(up, bus):
+    from replay.reader import Recording
+
+    pid = up.pids()["recorder"]
+    run = Rollout(bus, steps=2)
+    kill_on_request(up, bus, "detection", process="recorder")
+    report = run.wait(600)
+    restarted(up, "recorder", pid)
+    assert isinstance(report, m.RolloutReport) and report.state == "cut", report
+    first = up.tmp / "kills.mcap"
+    beside = sorted(up.tmp.glob("kills-*.mcap"))
+    assert beside, "the restarted recorder wrote no file beside the first"
+    cut = sum(1 for _ in Recording(str(first)))  # the killed recorder's file reads back, cut
+    assert cut > 0
+    time.sleep(2.0)  # the restarted recorder's flush
+    after = [r.key for r in Recording(str(beside[-1]))]
+    assert any(k.endswith("/orchestrator/rep") for k in after), "the rollout's report is not in the new file"
+    print(f"\nrecorder killed: restarted into {beside[-1].name}; the first file reads back {cut} messages")
+
+
+def test_a_killed_motion_service_ends_the_rollout_as_D_and_its_restart_serves_the_next(up, bus):
+    pid = up.pids()["motion"]
+    run = Rollout(bus, steps=3)
+    killed = kill_on_request(up, bus, "motion", skip=lambda msg: isinstance(msg, m.ResetWorld))
+    report = run.wait(OUTCOME_S + 30)
+    restarted(up, "motion", pid)
+    assert isinstance(report, m.RolloutReport), report
+    assert report.state == "error" and report.failure_mode == "D" and "restarted" in report.detail, report.detail
+    took = run.ended_at - killed
+    print(f"\nmotion killed mid-command: D after {took:.1f} s ({report.detail})")
+    assert took < OUTCOME_S
+    # the next rollout runs on the restarted service, from its own reset, with frames of its world
+    again = Rollout(bus, steps=1).wait(600)
+    assert isinstance(again, m.RolloutReport) and again.state == "cut", again
+    assert again.knots_initial == report.knots_initial
+
+
+def test_a_killed_sensing_service_ends_the_rollout_as_D(up, bus):
+    pid = up.pids()["sensing"]
+    run = Rollout(bus, steps=3)
+    killed = kill_on_request(up, bus, "sensing")
+    report = run.wait(OUTCOME_S + 30)
+    restarted(up, "sensing", pid)
+    assert isinstance(report, m.RolloutReport), report
+    assert report.state == "error" and report.failure_mode == "D" and "sensing" in report.detail, report.detail
+    took = run.ended_at - killed
+    print(f"\nsensing killed mid-render: D after {took:.1f} s ({report.detail})")
+    assert took < OUTCOME_S
+
+
+def test_a_killed_orchestrator_is_reported_to_its_client_as_D(up, bus):
+    import subprocess
+
+    from tests.conftest import PY, REPO
+
+    pid = up.pids()["orchestrator"]
+    run = subprocess.Popen([PY, "-m", "sgtm", "run", "--tier", str(TIER), "--seed", str(SEED), "--max-steps", "3",
+                            "--bus", up.endpoint, "--cell", CELL, "--record", str(up.tmp / "client.mcap")],
+                           cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        killed = kill_on_request(up, bus, "detection", process="orchestrator")
+        _, err = run.communicate(timeout=OUTCOME_S + 30)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    took = time.monotonic() - killed
+    restarted(up, "orchestrator", pid)
+    assert run.returncode == 1, err[-2000:]
+    assert "system failure (D)" in err and "orchestrator" in err, err[-2000:]
+    print(f"\norchestrator killed: `sgtm run` said D and exited after {took:.1f} s")
+    assert took < OUTCOME_S
+
+
+def test_a_killed_router_is_restarted_and_every_service_reconnects(up, bus):
+    pid = up.pids()["bus"]
+    run = Rollout(bus, steps=2)
+    killed = kill_on_request(up, bus, "detection", process="bus")
+    restarted(up, "bus", pid)
+    wait_until(lambda: set(NEEDED) <= bus.alive(timeout=1.0), OUTCOME_S, every=0.5, what="every service back")
+    back = time.monotonic() - killed
+    result = run.wait(OUTCOME_S + 60)
+    print(f"\nrouter killed: restarted, every service reconnected after {back:.1f} s; the rollout in flight: "
+          f"{result.state + ' ' + (result.failure_mode or '') if isinstance(result, m.RolloutReport) else result}")
+    again = Rollout(bus, steps=1).wait(600)
+    assert isinstance(again, m.RolloutReport) and again.state == "cut", again
