@@ -104,6 +104,12 @@ def alive_pattern(cell: str) -> str:
     return f"{ROOT}/{_check(cell, 'cell')}/*/alive"
 
 
+def alive_everywhere(service: str = "*") -> str:
+    """A service's liveliness token in every cell of the bus (all services' with "*"): cells on
+    many hosts share one bus, and `sgtm bench --cells all` finds them by their orchestrator's."""
+    return f"{ROOT}/*/{service if service == '*' else _check(service, 'service')}/alive"
+
+
 def parse(k: str) -> tuple[str, str, str] | None:
     """(cell, service, topic) of a key of ours, None for any other key."""
     parts = k.split("/")

@@ -294,6 +294,17 @@ class Bus:
                     found.add(parsed[1])
         return found
 
+    def alive_cells(self, timeout: float = 1.0) -> dict[str, set[str]]:
+        """Every cell of the bus that some service holds liveliness in, with those services (cells
+        on many hosts share one router; this session's own cell is not special here)."""
+        found: dict[str, set[str]] = {}
+        for reply in self.session.liveliness().get(keys.alive_everywhere(), timeout=timeout):
+            if reply.ok is not None:
+                parsed = keys.parse(str(reply.ok.key_expr))
+                if parsed:
+                    found.setdefault(parsed[0], set()).add(parsed[1])
+        return found
+
     def wait_for(self, services: list[str], timeout: float = 30.0) -> None:
         """Block until every service is alive; MissingServices names those still missing."""
         start = time.monotonic()
