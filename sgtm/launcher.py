@@ -229,6 +229,8 @@ def add_parser(sub) -> None:
     pu.add_argument("--record", default=None, help="MCAP file to record to (default: $SGTM_RECORD, else a new file under runs/)")
     pu.add_argument("--bus", default=None, help="Zenoh endpoint (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
     pu.add_argument("--cell", default=None, help="robot cell (default: $SGTM_CELL or 'default')")
+    pu.add_argument("--join", default=None, metavar="ENDPOINT",
+                    help="join the router at ENDPOINT (tcp/HOST:PORT) instead of starting one: a cell on another host (docs/hosts.md)")
     pu.add_argument("--wait", type=float, default=60.0, help="seconds to wait for each service's liveliness")
 
 
@@ -248,14 +250,25 @@ def cell_variables(compose: str | Path | None, bus: str | None, cell: str | None
 
 def run(args) -> int:
     """`sgtm up`."""
+    from sgtm.cells import CellError, check_free
+
     compose = Path(args.compose) if args.compose else default_compose_file()
+    if args.join and args.bus:
+        print("sgtm up: --join ENDPOINT is the bus it joins; give --join or --bus, not both", file=sys.stderr)
+        return 2
     try:
-        env = cell_variables(compose, args.bus, args.cell, args.record)
-        launcher = Launcher(compose, env)
+        env = cell_variables(compose, args.join or args.bus, args.cell, args.record)
+        if args.join:  # another host's router carries this cell: its name must be free there
+            check_free(env["SGTM_BUS"], env["SGTM_CELL"])
+        launcher = Launcher(compose, env, with_router=not args.join)
     except ComposeError as e:
         print(f"sgtm up: {e}", file=sys.stderr)
         return 2
+    except CellError as e:  # no router at --join, or the cell's name is taken there
+        print(f"sgtm up --join: {e}", file=sys.stderr)
+        return 1
     launcher.install_signal_handlers()
-    launcher.say("sgtm up", f"compose {launcher.compose_file}, bus {env['SGTM_BUS']}, cell {env['SGTM_CELL']}, "
+    launcher.say("sgtm up", f"compose {launcher.compose_file}, bus {env['SGTM_BUS']}"
+                            f"{' (joined: no router of its own)' if args.join else ''}, cell {env['SGTM_CELL']}, "
                             f"recording to {env['SGTM_RECORD']}")
     return launcher.up(ready_timeout=args.wait)
