@@ -8,6 +8,12 @@ services and recorder (DIR/recordings/bench-<j>.mcap; logs in DIR/logs). Writes,
 finish (so nothing is lost to an interrupted run; `--resume` skips what is done):
 DIR/results.json (every rollout's `sgtm run --json` result with tier, seed and policy), and at
 the end DIR/table.md and DIR/table.json (Table I) and DIR/knots_over_time.png.
+
+`--cells NAME,NAME,...` (or `--cells all`, the cells whose orchestrator holds liveliness) runs
+on cells already up instead, on the router at `--bus`, perhaps on other hosts (`sgtm up --join`,
+docs/hosts.md): each rollout goes to a cell that is idle, one at a time per cell. Those cells
+record with their own recorders, on their own hosts (`sgtm up --record`); each result's `cell`
+and `id` say which recording holds it. Everything else is as with `--jobs`.
 """
 
 from __future__ import annotations
@@ -31,7 +37,11 @@ def add_parser(sub) -> None:
     p.add_argument("--tiers", default="1,2,3", help="comma-separated tiers (default 1,2,3)")
     p.add_argument("--rollouts", type=int, default=12, help="rollouts per tier and policy (default 12)")
     p.add_argument("--policies", default="sgtm2,sgtm2-u", help="comma-separated policies")
-    p.add_argument("--jobs", type=int, default=1, help="cells run in parallel (default 1; one core each)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=int, default=1, help="cells run in parallel (default 1; one core each)")
+    where.add_argument("--cells", default=None, metavar="NAME,NAME,...|all",
+                       help="run on these cells, already up on the bus at --bus (`sgtm up --join`; docs/hosts.md)")
+    p.add_argument("--bus", default=None, help="with --cells: the router they joined (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--seed", type=int, default=EVAL_SEED_START, help="first world seed (>= 1,000,000)")
     p.add_argument("--time-limit", type=float, default=900.0, help="robot seconds per rollout (default 900)")
@@ -49,6 +59,15 @@ def error_result(job: tuple[int, int, str], why: str) -> dict:
     return {"untangled": False, "done": False, "knots_over_time": [], "robot_time_s": 0.0, "wall_time_s": 0.0,
             "actions": 0, "failure_mode": "D", "tier": tier, "seed": seed, "policy": policy, "state": "error",
             "knots_initial": tier, "detail": why}
+
+
+def _joined_cells(endpoint: str, arg: str) -> list[str]:
+    """The cells `--cells` names on the router at `endpoint`, each running every service and a recorder."""
+    from sgtm.cells import probe, resolve
+    from sgtm.stack import NEEDED
+
+    with probe(endpoint) as bus:
+        return resolve(bus, arg, (*NEEDED, "recorder"))
 
 
 def write_outputs(out: Path, results: list[dict], time_limit_s: float) -> dict:
@@ -70,8 +89,9 @@ def run(args) -> int:
     from sgtm.run import rollout
     from sgtm.compose import ComposeError
     from sgtm.stack import Stack, StackError, interrupt_on_sigterm
-    from services.bus import Bus, BusError, RemoteError
+    from services.bus import Bus, BusError, RemoteError, bus_endpoints
     from services.bus.ports import free_endpoint
+    from sgtm.cells import CellError, idle
 
     tiers = [int(t) for t in args.tiers.split(",") if t]
     policies = [p for p in args.policies.split(",") if p]
@@ -102,24 +122,44 @@ def run(args) -> int:
     have = {(r["tier"], r["seed"], r["policy"]) for r in results}
     jobs = [(t, args.seed + i, p) for t in tiers for i in range(args.rollouts) for p in policies]
     todo = [j for j in jobs if j not in have]
-    endpoint = free_endpoint()
-    (out / "logs").mkdir(exist_ok=True)
-    router_log = open(out / "logs" / "bus.log", "a")
-    router = subprocess.Popen([sys.executable, "-m", "sgtm", "bus", "--bus", endpoint],
-                              stdout=router_log, stderr=subprocess.STDOUT)
+    if args.cells:
+        try:
+            endpoint = ",".join(bus_endpoints(args.bus))
+            cells = _joined_cells(endpoint, args.cells) if todo else []
+        except (BusError, CellError) as e:
+            print(f"sgtm bench: {e}", file=sys.stderr)
+            return 2
+        router = None
+    else:
+        if args.bus:
+            print("sgtm bench: --bus goes with --cells (--jobs runs a bus of its own)", file=sys.stderr)
+            return 2
+        endpoint = free_endpoint()
+        cells = [f"bench-{j}" for j in range(min(args.jobs, len(todo)))]
+        (out / "logs").mkdir(exist_ok=True)
+        router_log = open(out / "logs" / "bus.log", "a")
+        router = subprocess.Popen([sys.executable, "-m", "sgtm", "bus", "--bus", endpoint],
+                                  stdout=router_log, stderr=subprocess.STDOUT)
     stacks: list[Stack] = []
     lock = threading.Lock()
     stopping = threading.Event()
-    busy: list[str] = []  # cells that answered busy
+    lost: list[str] = []  # cells whose orchestrator stopped answering
     q: queue.Queue = queue.Queue()
     for j in todo:
         q.put(j)
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="bench", unit="rollout", file=sys.stderr)
-    n_cells = min(args.jobs, len(todo)) or 0
 
     def worker(cell: str) -> None:
         with Bus(endpoint, cell=cell, name="client") as bus:
-            while not stopping.is_set():
+            while not stopping.is_set() and not q.empty():
+                try:
+                    if not idle(bus):  # another client's rollout runs there: send nothing until it ends
+                        stopping.wait(2.0)
+                        continue
+                except BusError as e:
+                    if not stopping.is_set():
+                        lost.append(f"{cell}: {e}")
+                    return
                 try:
                     job = q.get_nowait()
                 except queue.Empty:
@@ -130,10 +170,9 @@ def run(args) -> int:
                 try:
                     r = report_json(rollout(bus, req))
                 except RemoteError as e:
-                    if e.kind == "busy":  # the cell runs someone else's rollout: stop, never queue
-                        busy.append(f"{cell}: {e.reason}")
-                        stopping.set()
-                        return
+                    if e.kind == "busy":  # another client got there between the Ping and the request
+                        q.put(job)
+                        continue
                     r = error_result(job, str(e))
                 except BusError as e:
                     if stopping.is_set():  # the benchmark was interrupted: not the rollout's failure
@@ -151,19 +190,18 @@ def run(args) -> int:
     interrupt_on_sigterm()
     try:
         t0 = time.perf_counter()
-        for j in range(n_cells):
-            cell = f"bench-{j}"
+        for cell in cells if router else []:  # --jobs: the bench's own cells
             stacks.append(Stack(endpoint, cell, str(out / "recordings" / f"{cell}.mcap"), out / "logs" / f"{cell}.log",
                                 args.compose, with_router=False).start())
-        threads = [threading.Thread(target=worker, args=(f"bench-{j}",), daemon=True) for j in range(n_cells)]
+        threads = [threading.Thread(target=worker, args=(cell,), daemon=True) for cell in cells]
         for t in threads:
             t.start()
         for t in threads:
             while t.is_alive():
                 t.join(0.5)
         bar.close()
-        if busy:
-            print("sgtm bench: " + "; ".join(busy) + f"; {len(results)} results kept in {results_path} (--resume goes on)",
+        if not q.empty():  # every cell was lost before the last rollout was sent
+            print("sgtm bench: " + "; ".join(lost) + f"; {len(results)} results kept in {results_path} (--resume goes on)",
                   file=sys.stderr)
             return 1
         write_outputs(out, results, args.time_limit)
@@ -184,6 +222,7 @@ def run(args) -> int:
     finally:
         for s in stacks:
             s.stop()
-        router.terminate()
-        router.wait(30)
-        router_log.close()
+        if router is not None:
+            router.terminate()
+            router.wait(30)
+            router_log.close()
