@@ -1,0 +1,142 @@
+"""Cells on many hosts, on loopback: one router (`sgtm bus`) and cells that join it with
+`sgtm up --join`, each process standing in for a host; `sgtm bench --cells` sends each rollout to
+an idle cell. The fast tests use cells of fakes (tests/fake_service.py, as tests/sgtm/test_run.py);
+the slow one compares real rollouts on joined cells with `sgtm bench --jobs 2`'s."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from schemas import codec
+from schemas import messages as m
+from services.bus import Bus
+from tests.conftest import PY, REPO, free_port, spawn, stop, wait_router, wait_until
+from tests.sgtm.test_run import FAKES, compose_file
+
+CELL = {"recorder", "motion", *FAKES, "orchestrator"}  # what `sgtm up` of compose_file's file runs
+
+
+def processes_of(endpoint: str, cell: str) -> list[int]:
+    """PIDs of the processes of one cell on the bus `endpoint` (SGTM_BUS and SGTM_CELL in their environment)."""
+    want = {f"SGTM_BUS={endpoint}".encode(), f"SGTM_CELL={cell}".encode()}
+    pids = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and want <= set((d / "environ").read_bytes().split(b"\0")):
+                pids.append(int(d.name))
+        except OSError:
+            continue
+    return pids
+
+
+def join(endpoint: str, cell: str, compose: str, record: Path) -> subprocess.Popen:
+    return spawn([PY, "-m", "sgtm", "up", "--join", endpoint, "--cell", cell, "--compose", compose,
+                  "--record", str(record)])
+
+
+def bench(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    return subprocess.run([PY, "-m", "sgtm", "bench", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+
+
+def requests_and_busy(path: Path) -> tuple[int, int]:
+    """(RunRollouts the cell's orchestrator was sent, busy answers it gave), from its recording."""
+    from replay.reader import Recording
+
+    runs = busy = 0
+    for rec in Recording(str(path)):
+        if rec.key.endswith("/orchestrator/req") and isinstance(codec.decode(rec.data, m.AnyMessage), m.RunRollout):
+            runs += 1
+        if rec.key.endswith("/orchestrator/rep"):
+            msg = codec.decode(rec.data, m.AnyMessage)
+            busy += isinstance(msg, m.ErrorReply) and msg.kind == "busy"
+    return runs, busy
+
+
+@pytest.fixture
+def bus_router():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    p = spawn([PY, "-m", "sgtm", "bus", "--bus", endpoint])
+    try:
+        wait_router(endpoint)
+        yield endpoint, p
+    finally:
+        stop(p)
+
+
+def test_bench_on_joined_cells_sends_each_rollout_to_an_idle_cell(bus_router, tmp_path):
+    endpoint, router = bus_router
+    # b's rollouts are slower, so that the other client's rollout there outlasts the bench's start
+    compose = {c: compose_file(tmp_path / f"{c}.yaml", reset_delay_s=d) for c, d in (("a", 1.0), ("b", 6.0))}
+    cells = {c: join(endpoint, c, compose[c], tmp_path / f"{c}.mcap") for c in ("a", "b")}
+    try:
+        with Bus(endpoint, cell="b", name="other") as other:
+            wait_until(lambda: all(CELL <= other.alive_cells().get(c, set()) for c in cells), timeout=180,
+                       what="both joined cells' services")
+            # a name taken on the bus, and a router that is not there: one line each, nothing started
+            taken = subprocess.run([PY, "-m", "sgtm", "up", "--join", endpoint, "--cell", "a", "--compose", compose["a"]],
+                                   cwd=REPO, capture_output=True, text=True, timeout=60)
+            assert taken.returncode == 1 and "cell 'a' already runs on the bus" in taken.stderr, taken.stderr
+            assert len(taken.stderr.strip().splitlines()) == 1, taken.stderr
+            # bad --cells: no such cell, a cell without every service, --cells with --jobs
+            half = spawn([PY, "-m", "tests.fake_service", "motion", "--bus", endpoint, "--cell", "half"])
+            wait_until(lambda: "half" in other.alive_cells(), timeout=60, what="the half cell")
+            for argv, said in ((["--cells", "a,nosuch"], "no cell 'nosuch' on the bus"),
+                               (["--cells", "half"], "cell 'half' runs no cagepinch, detection, orchestrator"),
+                               (["--cells", "a", "--jobs", "2"], "not allowed with argument")):
+                r = bench(*argv, "--bus", endpoint, "--out", str(tmp_path / "bad"), timeout=60)
+                assert r.returncode == 2 and said in r.stderr, r.stderr
+            stop(half)
+            # another client's rollout holds cell b as the bench starts: b gets none of the bench's until it ends
+            req = m.RunRollout(id=other.next_id(), tier=2, seed=1_000_022)
+            started = threading.Event()
+            other.subscribe_typed("orchestrator", "status", lambda st: st.id == req.id and started.set())
+            theirs: list = []
+            t = threading.Thread(target=lambda: theirs.append(other.call("orchestrator", req, timeout=120)), daemon=True)
+            t.start()
+            assert started.wait(30), "the other client's rollout did not start"
+            r = bench("--cells", "all", "--bus", endpoint, "--tiers", "1", "--rollouts", "2", "--policies", "sgtm2,sgtm2-u",
+                      "--time-limit", "15", "--out", str(tmp_path / "out"))
+            t.join(60)
+        assert r.returncode == 0, r.stderr[-3000:]
+        assert theirs and theirs[0].cell == "b"
+        results = json.loads((tmp_path / "out" / "results.json").read_text())
+        assert sorted((x["seed"], x["policy"]) for x in results) == [(s, p) for s in (1_000_000, 1_000_001) for p in ("sgtm2", "sgtm2-u")]
+        assert {x["cell"] for x in results} == {"a", "b"}, "every rollout went to one cell"
+        assert all("not served by this fake" in x["detail"] for x in results), [x["detail"] for x in results]
+        assert (tmp_path / "out" / "table.md").is_file() and (tmp_path / "out" / "knots_over_time.png").is_file()
+
+        # SIGTERM to cell a's `sgtm up` stops a's services only: b's and the router go on
+        out_a = stop(cells["a"])
+        assert cells["a"].returncode == 0, out_a[-3000:]
+        assert f"{len(CELL)} services alive" in out_a and "(joined: no router of its own)" in out_a, out_a[-3000:]
+        wait_until(lambda: not processes_of(endpoint, "a"), timeout=30, what="cell a's processes to end")
+        assert processes_of(endpoint, "b") and router.poll() is None
+        with Bus(endpoint, name="probe") as probe:
+            found = probe.alive_cells()
+        assert "a" not in found and CELL <= found["b"], found
+    finally:
+        for p in cells.values():
+            stop(p)
+    # each cell recorded its own rollouts; the bench sent each cell one RunRollout per rollout, none to a busy cell
+    for c, extra in (("a", 0), ("b", 1)):
+        runs, busy = requests_and_busy(tmp_path / f"{c}.mcap")
+        assert (runs, busy) == (sum(x["cell"] == c for x in results) + extra, 0), c
+
+
+def test_join_with_no_router_there_is_one_line(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    t0 = time.monotonic()
+    r = subprocess.run([PY, "-m", "sgtm", "up", "--join", endpoint, "--cell", "a", "--compose",
+                        compose_file(tmp_path / "compose.yaml", reset_delay_s=0)], cwd=REPO, capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 1 and r.stderr.strip() == (f"sgtm up --join: no Zenoh router answers at {endpoint} "
+                                                      "(start one on that host: `sgtm bus --bus tcp/0.0.0.0:7447`)")
+    assert time.monotonic() - t0 < 30
+    r = bench("--cells", "all", "--bus", endpoint, "--out", str(tmp_path / "out"), timeout=60)
+    assert r.returncode == 2 and f"no Zenoh router answers at {endpoint}" in r.stderr, r.stderr
