@@ -1,4 +1,4 @@
-"""`sgtm bench --tiers 1,2,3 --rollouts N --policies sgtm2,sgtm2-u [--jobs J] --out DIR`: the
+"""`sgtm bench --tiers 1,2,3 --rollouts N --policies sgtm2,sgtm2-u [--jobs J | --cells C,...] --out DIR`: the
 paper's Table I in the simulated world.
 
 Runs every (tier, seed, policy) rollout, seeds from `--seed` (default 1,000,000: never trained
