@@ -140,3 +140,37 @@ def test_join_with_no_router_there_is_one_line(tmp_path):
     assert time.monotonic() - t0 < 30
     r = bench("--cells", "all", "--bus", endpoint, "--out", str(tmp_path / "out"), timeout=60)
     assert r.returncode == 2 and f"no Zenoh router answers at {endpoint}" in r.stderr, r.stderr
+
+
+def comparable(r: dict) -> dict:
+    """A rollout's result less what differs between two runs of it: wall times, ids and the cell's name."""
+    r = {k: v for k, v in r.items() if k not in ("wall_time_s", "id", "cell")}
+    r["steps"] = [{k: v for k, v in s.items() if k != "wall_time_s"} for s in r["steps"]]
+    return r
+
+
+@pytest.mark.slow
+def test_bench_on_two_joined_cells_equals_bench_jobs_2(bus_router, tmp_path):
+    """The real services: one router, two `sgtm up --join` cells, `sgtm bench --cells a,b`; every
+    field of each rollout's result but wall times and ids equals that of `sgtm bench --jobs 2`."""
+    endpoint, _ = bus_router
+    common = ["--tiers", "1", "--rollouts", "1", "--time-limit", "15"]
+    cells = {c: join(endpoint, c, str(REPO / "compose.yaml"), tmp_path / f"{c}.mcap") for c in ("a", "b")}
+    try:
+        with Bus(endpoint, name="probe") as probe:
+            wait_until(lambda: all({"recorder", "orchestrator"} <= probe.alive_cells().get(c, set()) for c in cells),
+                       timeout=600, every=1.0, what="both joined cells' services")
+        joined = bench("--cells", "a,b", "--bus", endpoint, *common, "--out", str(tmp_path / "cells"), timeout=900)
+        assert joined.returncode == 0, joined.stderr[-3000:]
+    finally:
+        for p in cells.values():
+            stop(p, timeout=60)
+    own = bench("--jobs", "2", *common, "--out", str(tmp_path / "jobs"), timeout=900)
+    assert own.returncode == 0, own.stderr[-3000:]
+    a = json.loads((tmp_path / "cells" / "results.json").read_text())
+    b = json.loads((tmp_path / "jobs" / "results.json").read_text())
+    assert {r["cell"] for r in a} == {"a", "b"} and {r["cell"] for r in b} == {"bench-0", "bench-1"}
+    assert [comparable(r) for r in a] == [comparable(r) for r in b]
+    assert all(r["state"] != "error" for r in a), [r["detail"] for r in a]
+    for c in cells:  # each cell recorded the rollout it ran
+        assert requests_and_busy(tmp_path / f"{c}.mcap") == (1, 0), c
