@@ -18,7 +18,7 @@ from services.bus.session import (
     default_cell,
     zenoh_config,
 )
-from services.bus.service import Service, add_bus_args, run_service, setup_logging, stop_on_signals
+from services.bus.service import Service, add_bus_args, add_tls_arg, run_service, setup_logging, stop_on_signals
 
 __all__ = [
     "DEFAULT_BUS",
@@ -30,6 +30,7 @@ __all__ = [
     "Service",
     "ServiceGone",
     "add_bus_args",
+    "add_tls_arg",
     "bus_endpoints",
     "default_cell",
     "run_service",

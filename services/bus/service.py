@@ -143,6 +143,12 @@ class Service:
 def add_bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bus", default=None, help="Zenoh endpoint(s), comma-separated (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
     p.add_argument("--cell", default=None, help="robot cell, the key prefix sgtm/<cell>/ (default: $SGTM_CELL or 'default')")
+    add_tls_arg(p)
+
+
+def add_tls_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--tls", default=None, metavar="DIR",
+                   help="join the bus over mutual TLS with DIR/<identity>.pem, made by `sgtm certs` (default: $SGTM_TLS; none: plain TCP)")
 
 
 def setup_logging(name: str) -> None:
@@ -180,7 +186,7 @@ def run_service(
     setup_logging(name)
     stop = stop_on_signals()
     try:
-        bus = Bus(args.bus, cell=default_cell(args.cell), name=name)
+        bus = Bus(args.bus, cell=default_cell(args.cell), name=name, tls=args.tls)
     except BusError as e:
         log.error("%s", e)
         return 2

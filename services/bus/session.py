@@ -17,6 +17,8 @@ import zenoh
 
 from schemas import codec, keys
 from schemas.messages import AnyMessage, ErrorReply, Message
+from services.bus.acl import access_control, identity_of
+from services.bus.tls import TlsError, link_config, tls_dir, tls_endpoints
 
 DEFAULT_BUS = "tcp/127.0.0.1:7447"
 DEFAULT_CELL = "default"
@@ -68,9 +70,16 @@ def default_cell(arg: str | None = None) -> str:
     return arg or os.environ.get("SGTM_CELL") or DEFAULT_CELL
 
 
-def zenoh_config(mode: str, endpoints: list[str]) -> zenoh.Config:
-    """Loopback-only by default: explicit endpoints, no multicast scouting, no gossip."""
+def zenoh_config(mode: str, endpoints: list[str], tls: str | None = None, identity: str = "client") -> zenoh.Config:
+    """Loopback-only by default: explicit endpoints, no multicast scouting, no gossip. With `tls`
+    (a `sgtm certs` directory): mutual TLS as `identity`, and a router enforces the access
+    control of services/bus/acl.py."""
     c = zenoh.Config()
+    if tls:
+        endpoints = tls_endpoints(endpoints)
+        c.insert_json5("transport/link/tls", json.dumps(link_config(tls, identity, mode)))
+        if mode == "router":
+            c.insert_json5("access_control", json.dumps(access_control()))
     c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
     if mode == "router":
@@ -82,16 +91,23 @@ def zenoh_config(mode: str, endpoints: list[str]) -> zenoh.Config:
     return c
 
 
-def open_session(mode: str, endpoints: list[str], connect_timeout: float) -> zenoh.Session:
+def open_session(mode: str, endpoints: list[str], connect_timeout: float, tls: str | None = None,
+                 identity: str = "client") -> zenoh.Session:
     """Open a session; a client retries until the router answers or `connect_timeout` passes."""
     deadline = time.monotonic() + connect_timeout
+    try:
+        config = zenoh_config(mode, endpoints, tls, identity)
+    except TlsError as e:
+        raise BusError(str(e)) from None
     while True:
         try:
-            return zenoh.open(zenoh_config(mode, endpoints))
+            return zenoh.open(config)
         except zenoh.ZError as e:
             if mode == "router" or time.monotonic() >= deadline:
                 what = "listen on" if mode == "router" else "reach a Zenoh router at"
                 hint = "" if mode == "router" else " (start one with `sgtm bus`, or `sgtm up`)"
+                if tls:
+                    hint += f" over TLS as {identity!r} (is the router on TLS, and {tls}/ca.pem its CA?)"
                 raise BusError(f"could not {what} {', '.join(endpoints)}{hint}: {e}") from None
             time.sleep(0.1)
 
@@ -130,14 +146,22 @@ class Bus:
         name: str = "client",
         mode: str = "client",
         connect_timeout: float | None = None,
+        tls: str | None = None,
     ):
         self.endpoints = endpoints if isinstance(endpoints, list) else bus_endpoints(endpoints)
+        self.tls = tls_dir(tls)  # `--tls DIR`, else $SGTM_TLS: its certificate is DIR/<identity>.pem
+        self.identity = identity_of(name)
+        if self.tls:
+            try:
+                self.endpoints = tls_endpoints(self.endpoints)
+            except TlsError as e:
+                raise BusError(str(e)) from None
         self.cell = default_cell(cell)
         keys.key(self.cell, "x", "x")  # validate the cell name early
         self.name = name
         if connect_timeout is None:  # how long a client waits for the router to come up
             connect_timeout = float(os.environ.get("SGTM_CONNECT_TIMEOUT", "10"))
-        self.session = open_session(mode, self.endpoints, connect_timeout)
+        self.session = open_session(mode, self.endpoints, connect_timeout, self.tls, self.identity)
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._callers: dict[str, _Caller] = {}
         self._lock = threading.Lock()

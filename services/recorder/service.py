@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = stop_on_signals()
     cell = default_cell(args.cell)
     try:
-        bus = Bus(args.bus, cell=cell, name="recorder")
+        bus = Bus(args.bus, cell=cell, name="recorder", tls=args.tls)
     except BusError as e:
         log.error("%s", e)
         return 2

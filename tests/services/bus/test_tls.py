@@ -1,0 +1,111 @@
+"""TLS and access control on loopback (docs/tls.md): a real router on mutual TLS with the ACL of
+services/bus/acl.py and a real motion service; who may connect and who may publish what."""
+
+from __future__ import annotations
+
+import os
+import stat
+import threading
+
+import pytest
+from cryptography import x509
+from cryptography.x509.oid import NameOID
+
+from schemas import codec
+from schemas import messages as m
+from services.bus import Bus, BusError
+from services.bus.acl import IDENTITIES, access_control, identity_of
+from services.bus.certs import make_dir
+from services.bus.ports import free_port
+from tests.conftest import PY, spawn, stop
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("certs")
+    make_dir(d, list(IDENTITIES))
+    return str(d)
+
+
+@pytest.fixture
+def tls_cell(certs):
+    """A TLS router and the fake motion service on it, cell "t"; yields (endpoint, certs)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    env = {"SGTM_TLS": certs, "SGTM_CELL": "t"}
+    router = spawn([PY, "-m", "sgtm", "bus"], endpoint=endpoint, env=env)
+    motion = spawn([PY, "-m", "tests.fake_service", "motion"], endpoint=endpoint, env=env)
+    try:
+        with Bus(endpoint, cell="t", name="orchestrator", tls=certs, connect_timeout=15) as bus:
+            bus.wait_for(["motion"], timeout=20)
+        yield endpoint, certs
+    finally:
+        out = stop(motion)
+        assert motion.returncode == 0, out
+        stop(router)
+
+
+def test_certs_name_each_identity_and_keep_keys_private(certs):
+    for ident in IDENTITIES:
+        cert = x509.load_pem_x509_certificate(open(os.path.join(certs, f"{ident}.pem"), "rb").read())
+        assert cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)[0].value == ident
+        san = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+        assert "localhost" in san.get_values_for_type(x509.DNSName)
+        assert stat.S_IMODE(os.stat(os.path.join(certs, f"{ident}.key")).st_mode) == 0o600
+    assert stat.S_IMODE(os.stat(os.path.join(certs, "ca.key")).st_mode) == 0o600
+
+
+def test_acl_table_is_the_issues():
+    assert set(IDENTITIES["orchestrator"]) >= {"motion/req", "sensing/req", "detection/req", "orchestrator/decision",
+                                               "orchestrator/status"}
+    assert IDENTITIES["motion"] == ("motion/rep", "motion/state", "motion/robot", "motion/truth", "motion/stopped")
+    assert IDENTITIES["sensing"] == ("sensing/rep",)
+    assert IDENTITIES["recorder"] == ()
+    assert set(IDENTITIES["client"]) == {"orchestrator/req", "motion/stop"}
+    assert "motion/req" not in IDENTITIES["replay"] and "motion/stop" not in IDENTITIES["replay"]
+    assert identity_of("stop") == identity_of("launcher") == "client"
+    acl = access_control()
+    assert acl["default_permission"] == "deny"
+    puts = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["messages"] == ["put"] and r["flows"] == ["ingress"]}
+    assert puts["client-put"] == ["sgtm/*/orchestrator/req", "sgtm/*/motion/stop"]
+    assert "recorder-put" not in puts
+
+
+def _command(rid: str) -> bytes:
+    return codec.encode(m.ResetWorld(id=rid, stamp_ns=codec.now_ns(), tier=1, seed=7))
+
+
+def test_tls_cell_roundtrip_and_acl(tls_cell):
+    endpoint, certs = tls_cell
+    with Bus(endpoint, cell="t", name="orchestrator", tls=certs) as orch, \
+            Bus(endpoint, cell="t", name="client", tls=certs) as client:
+        # the orchestrator may command motion: a request/reply round trip over TLS
+        first = orch.call("motion", m.ResetWorld(id="", tier=1, seed=7), timeout=10)
+        assert first.status == "ok" and first.state_seq == 1
+        # a client's put on motion/req is dropped by the router: motion never answers it ...
+        seen = threading.Event()
+        orch.subscribe(orch.key("motion", "rep"), lambda k, p: codec.peek(p).id == "intruder:1" and seen.set())
+        client.put(client.key("motion", "req"), _command("intruder:1"))
+        assert not seen.wait(1.5)
+        # ... nor runs it: the next command is motion's second, not its third
+        assert orch.call("motion", m.ResetWorld(id="", tier=1, seed=7), timeout=10).state_seq == 2
+        # what the client may publish, it does: the orchestrator sees its request
+        got = threading.Event()
+        orch.subscribe(orch.key("orchestrator", "req"), lambda k, p: got.set())
+        client.publish("orchestrator", "req", m.RunRollout(id="c:1", tier=1, seed=1))
+        assert got.wait(5)
+
+
+def test_no_certificate_no_session(tls_cell, tmp_path):
+    endpoint, certs = tls_cell
+    # plain TCP to a TLS router, or TLS without a certificate: no session
+    for ep in (endpoint, endpoint.replace("tcp/", "tls/")):
+        with pytest.raises(BusError):
+            Bus(ep, cell="t", name="client", connect_timeout=1.0)
+    # TLS, but a certificate of another CA: no session either
+    make_dir(tmp_path, ["client"])
+    with pytest.raises(BusError):
+        Bus(endpoint, cell="t", name="client", tls=str(tmp_path), connect_timeout=1.0)
+    # no certificate for this identity in the directory: a clear error before connecting
+    os.remove(tmp_path / "client.key")
+    with pytest.raises(BusError, match="sgtm certs"):
+        Bus(endpoint, cell="t", name="client", tls=str(tmp_path), connect_timeout=1.0)
