@@ -6,7 +6,9 @@
 #
 # Variables: SGTM_BUS (Zenoh endpoint, default tcp/127.0.0.1:7447), SGTM_CELL (key prefix
 # sgtm/<cell>/, default "default"), SGTM_RECORD (the MCAP file the recorder writes; `sgtm up`
-# sets it to --record, else $SGTM_RECORD, else a new file under runs/). Each is taken from the
+# sets it to --record, else $SGTM_RECORD, else a new file under runs/), SGTM_TLS (a directory
+# of `sgtm certs`: the cell runs on mutual TLS with access control, docs/tls.md; empty: plain
+# TCP; `sgtm up` sets it to --tls; under docker compose, mount it). Each is taken from the
 # shell's environment first, then a .env beside this file, as docker compose takes them.
 # A copy ships in the package (sgtm/data/compose.yaml): copy this file there after editing it.
 # Labels: sgtm.role=router marks the router (the first entry); sgtm.service names the
@@ -20,6 +22,7 @@ x-sgtm: &sgtm
   environment:
     SGTM_BUS: ${SGTM_BUS:-tcp/127.0.0.1:7447}
     SGTM_CELL: ${SGTM_CELL:-default}
+    SGTM_TLS: ${SGTM_TLS:-}
     MUJOCO_GL: ${MUJOCO_GL:-egl}
     SGTM_TORCH_THREADS: ${SGTM_TORCH_THREADS:-1}
 

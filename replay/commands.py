@@ -106,19 +106,32 @@ def cat(path: str, key: str | list[str] | None = None, limit: int | None = None,
     return n
 
 
+# what commands the robot: a recording played to a cell would move (or release) its arms again
+COMMANDS = ("motion/req", "motion/stop")
+
+
+def commands_robot(key: str) -> bool:
+    p = keys.parse(key)
+    return p is not None and f"{p[1]}/{p[2]}" in COMMANDS
+
+
 def play(path: str, bus_arg: str | None, rate: float | None, key: str | list[str] | None = None, to_cell: str | None = None,
-         quiet: bool = False) -> int:
+         quiet: bool = False, force: bool = False, tls: str | None = None) -> int:
     """Republish every message in log-time order with its relative timing (`rate` x), or as fast
-    as possible when `rate` is None. Returns the number published."""
+    as possible when `rate` is None; never the robot's commands (COMMANDS) unless `force`.
+    Returns the number published."""
     from services.bus import Bus
 
     rec = Recording(path)
-    bus = Bus(bus_arg, name="replay")
-    n = 0
+    bus = Bus(bus_arg, name="replay", tls=tls)
+    n = held = 0
     t0_log = t0_wall = None
     try:
         for r in rec:
             if not _match(key, r.key):
+                continue
+            if not force and commands_robot(r.key):
+                held += 1
                 continue
             if rate is not None:
                 if t0_log is None:
@@ -135,6 +148,8 @@ def play(path: str, bus_arg: str | None, rate: float | None, key: str | list[str
     warn_if_cut(rec)
     if not quiet:
         print(f"played {n} messages from {path}", file=sys.stderr)
+        if held:
+            print(f"held back {held} robot commands ({', '.join(COMMANDS)}; --force plays them)", file=sys.stderr)
     return n
 
 
@@ -160,6 +175,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--as-fast-as-possible", action="store_true", help="ignore the recorded timing")
     pp.add_argument("--key", action="append", default=None, help="only keys matching this key expression; repeatable")
     pp.add_argument("--to-cell", default=None, help="publish into another cell's keys")
+    pp.add_argument("--force", action="store_true",
+                    help=f"play the robot's commands too ({', '.join(COMMANDS)}): a live cell would move; "
+                         "on a TLS cell the router refuses them to the replay identity anyway")
+    pp.add_argument("--tls", default=None, metavar="DIR",
+                    help="join a TLS bus as the replay identity (DIR/replay.pem from `sgtm certs`; default: $SGTM_TLS)")
 
     pg = rs.add_parser("regress", help="re-run the recorded perception requests through today's services; report differing replies")
     pg.add_argument("file")
@@ -192,7 +212,8 @@ def run(args: argparse.Namespace) -> int:
         if args.replay_cmd == "play":
             if args.rate is not None and args.rate <= 0:
                 raise SystemExit("--rate must be positive")
-            play(args.file, args.bus, None if args.as_fast_as_possible else args.rate, key=args.key, to_cell=args.to_cell)
+            play(args.file, args.bus, None if args.as_fast_as_possible else args.rate, key=args.key, to_cell=args.to_cell,
+                 force=args.force, tls=args.tls)
             return 0
         if args.replay_cmd == "regress":
             from replay import regress

@@ -38,6 +38,9 @@ def add_parser(sub) -> None:
     p.add_argument("--perception-charge", type=float, default=1.0, help="robot seconds per perception call")
     p.add_argument("--resume", action="store_true", help="keep DIR/results.json's rollouts, run the rest")
     p.add_argument("--compose", default=None, help="compose file of each cell's services")
+    p.add_argument("--tls", default=None, metavar="DIR",
+                   help="run its router, cells and client on mutual TLS with the certificates of `sgtm certs --out DIR` "
+                        "(default: $SGTM_TLS)")
     p.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE",
                    help="change a setting of every policy from its default (orchestrator/config.py)")
     p.add_argument("--calibration", action="store_true",
@@ -70,8 +73,10 @@ def run(args) -> int:
     from sgtm.run import rollout
     from sgtm.compose import ComposeError
     from sgtm.stack import Stack, StackError, interrupt_on_sigterm
-    from services.bus import Bus, BusError, RemoteError
+    from services.bus import Bus, BusError, RemoteError, export_tls
     from services.bus.ports import free_endpoint
+
+    export_tls(args.tls)  # its router and every cell's services inherit $SGTM_TLS
 
     tiers = [int(t) for t in args.tiers.split(",") if t]
     policies = [p for p in args.policies.split(",") if p]

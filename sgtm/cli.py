@@ -24,7 +24,7 @@ VERBS = {
     "train": "sgtm.train_cli",
     "eval": "sgtm.eval_perception",
     "perceive": "sgtm.perceive",
-    "certs": "services.bus.certs",
+    "certs": "sgtm.certs_cli",
 }
 # whole programs of their own, handed their arguments untouched
 PROGRAMS = {

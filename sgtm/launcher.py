@@ -142,7 +142,7 @@ class Launcher:
             left = deadline - time.monotonic()
             try:
                 if bus is None:  # the router answers once a session can connect to it
-                    bus = Bus(self.env.get("SGTM_BUS"), cell=self.env.get("SGTM_CELL"), name="launcher",
+                    bus = Bus(self.env.get("SGTM_BUS"), cell=self.env.get("SGTM_CELL"), name="launcher", tls=self.env.get("SGTM_TLS"),
                               connect_timeout=min(0.5, max(left, 0)))
                 if not child.entry.is_router:
                     bus.wait_for([child.entry.liveliness], timeout=min(0.5, max(left, 0)))
@@ -230,32 +230,44 @@ def add_parser(sub) -> None:
     pu.add_argument("--bus", default=None, help="Zenoh endpoint (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
     pu.add_argument("--cell", default=None, help="robot cell (default: $SGTM_CELL or 'default')")
     pu.add_argument("--wait", type=float, default=60.0, help="seconds to wait for each service's liveliness")
+    pu.add_argument("--tls", default=None, metavar="DIR",
+                    help="run the cell on mutual TLS with access control, certificates from `sgtm certs --out DIR` "
+                         "(default: $SGTM_TLS; none: plain TCP)")
 
 
-def cell_variables(compose: str | Path | None, bus: str | None, cell: str | None, record: str | None) -> dict[str, str]:
-    """SGTM_BUS, SGTM_CELL and SGTM_RECORD (absolute) for `sgtm up` and `sgtm run`: the option
-    given, else the shell's variable, else the `.env` beside the compose file, else sgtm's default."""
+def cell_variables(compose: str | Path | None, bus: str | None, cell: str | None, record: str | None,
+                   tls: str | None = None) -> dict[str, str]:
+    """SGTM_BUS, SGTM_CELL and SGTM_RECORD (absolute) for `sgtm up` and `sgtm run`, and SGTM_TLS
+    (absolute) when there is one: the option given, else the shell's variable, else the `.env`
+    beside the compose file, else sgtm's default."""
     from services.bus import bus_endpoints, default_cell
 
-    flags = {k: v for k, v in (("SGTM_BUS", bus), ("SGTM_CELL", cell), ("SGTM_RECORD", record)) if v}
-    known = compose_env(project_dir(compose or default_compose_file()), flags)
-    return {
+    given = (("SGTM_BUS", bus), ("SGTM_CELL", cell), ("SGTM_RECORD", record), ("SGTM_TLS", tls))
+    flags = {k: v for k, v in given if v}
+    project = project_dir(compose or default_compose_file())
+    known = compose_env(project, flags)
+    out = {
         "SGTM_BUS": ",".join(bus_endpoints(known.get("SGTM_BUS"))),
         "SGTM_CELL": default_cell(known.get("SGTM_CELL")),
         "SGTM_RECORD": os.path.abspath(known.get("SGTM_RECORD") or default_record_path()),
     }
+    if known.get("SGTM_TLS"):  # a relative DIR is the shell's (an option, $SGTM_TLS) or the project's (.env)
+        base = Path.cwd() if "SGTM_TLS" in flags or os.environ.get("SGTM_TLS") else project
+        out["SGTM_TLS"] = str((base / known["SGTM_TLS"]).resolve())
+    return out
 
 
 def run(args) -> int:
     """`sgtm up`."""
     compose = Path(args.compose) if args.compose else default_compose_file()
     try:
-        env = cell_variables(compose, args.bus, args.cell, args.record)
+        env = cell_variables(compose, args.bus, args.cell, args.record, args.tls)
         launcher = Launcher(compose, env)
     except ComposeError as e:
         print(f"sgtm up: {e}", file=sys.stderr)
         return 2
     launcher.install_signal_handlers()
     launcher.say("sgtm up", f"compose {launcher.compose_file}, bus {env['SGTM_BUS']}, cell {env['SGTM_CELL']}, "
-                            f"recording to {env['SGTM_RECORD']}")
+                            f"recording to {env['SGTM_RECORD']}"
+                            + (f", mutual TLS with the certificates of {env['SGTM_TLS']}" if "SGTM_TLS" in env else ""))
     return launcher.up(ready_timeout=args.wait)

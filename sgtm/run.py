@@ -37,6 +37,9 @@ def add_parser(sub) -> None:
     p.add_argument("--bus", default=None, help="Zenoh endpoint (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
     p.add_argument("--cell", default=None, help="robot cell (default: $SGTM_CELL or 'default')")
     p.add_argument("--compose", default=None, help="compose file for services it starts")
+    p.add_argument("--tls", default=None, metavar="DIR",
+                   help="join a TLS cell as the client identity, and start any services on TLS, with the certificates "
+                        "of `sgtm certs --out DIR` (default: $SGTM_TLS)")
     p.add_argument("--wait", type=float, default=180.0, help="seconds to wait for the services to come up")
 
 
@@ -112,7 +115,10 @@ def run(args) -> int:
     from services.recorder.mcap_sink import free_path
     from sgtm.launcher import cell_variables
 
-    known = cell_variables(args.compose, args.bus, args.cell, args.record)  # as `sgtm up` takes them
+    from services.bus import export_tls
+
+    known = cell_variables(args.compose, args.bus, args.cell, args.record, args.tls)  # as `sgtm up` takes them
+    export_tls(known.get("SGTM_TLS"))  # the recorder and any services it starts join the same way
     endpoint, cell = known["SGTM_BUS"], known["SGTM_CELL"]
     # an existing file is never overwritten: the recording goes beside it (and is reported)
     record = free_path(known["SGTM_RECORD"])

@@ -17,6 +17,8 @@ def add_parser(sub) -> None:
     p.add_argument("--wait", type=float, default=2.0, help="seconds to wait for the motion service's answer")
     p.add_argument("--bus", default=None, help="Zenoh endpoint (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
     p.add_argument("--cell", default=None, help="robot cell (default: $SGTM_CELL or 'default')")
+    p.add_argument("--tls", default=None, metavar="DIR",
+                   help="join a TLS bus as the client identity (DIR/client.pem from `sgtm certs`; default: $SGTM_TLS)")
 
 
 def stop(bus, release: bool = False, reason: str = "", wait_s: float = 2.0):
@@ -50,7 +52,7 @@ def run(args) -> int:
     from services.bus import Bus, BusError, bus_endpoints, default_cell
 
     try:
-        with Bus(",".join(bus_endpoints(args.bus)), cell=default_cell(args.cell), name="stop") as bus:
+        with Bus(",".join(bus_endpoints(args.bus)), cell=default_cell(args.cell), name="stop", tls=args.tls) as bus:
             h = stop(bus, args.release, args.reason, args.wait)
     except BusError as e:
         print(f"sgtm stop: {e}", file=sys.stderr)

@@ -18,7 +18,8 @@ from services.bus.session import (
     default_cell,
     zenoh_config,
 )
-from services.bus.service import Service, add_bus_args, add_tls_arg, run_service, setup_logging, stop_on_signals
+from services.bus.service import Service, add_bus_args, run_service, setup_logging, stop_on_signals
+from services.bus.tls import add_tls_arg, export_tls
 
 __all__ = [
     "DEFAULT_BUS",
@@ -31,6 +32,7 @@ __all__ = [
     "ServiceGone",
     "add_bus_args",
     "add_tls_arg",
+    "export_tls",
     "bus_endpoints",
     "default_cell",
     "run_service",

@@ -1,4 +1,4 @@
-"""`sgtm certs --out DIR`: a CA and one certificate per identity for the bus's TLS.
+"""A CA and one certificate per identity for the bus's TLS (`sgtm certs --out DIR`, sgtm/certs_cli.py).
 
 DIR holds `ca.pem` and `ca.key` (kept, so more certificates can be issued later with the same
 CA), and `<identity>.pem` / `<identity>.key` for each identity. A certificate's common name is
@@ -8,11 +8,9 @@ Keys are written 0600. Every certificate names 127.0.0.1 and localhost, and each
 
 from __future__ import annotations
 
-import argparse
 import datetime
 import ipaddress
 import os
-import sys
 from pathlib import Path
 
 from cryptography import x509
@@ -106,29 +104,3 @@ def make_dir(out: str | Path, identities: list[str], hosts: list[str] = ()) -> l
     for ident in identities:
         issue(out, ident, all_hosts, ca)
     return identities
-
-
-def add_parser(sub) -> None:
-    from services.bus.acl import IDENTITIES
-
-    p = sub.add_parser("certs", help="make a CA and one TLS certificate per identity for `--tls DIR`")
-    p.add_argument("--out", required=True, help="the directory to write ca.pem and <identity>.pem/.key to")
-    p.add_argument("--host", action="append", default=[], metavar="NAME",
-                   help="another host name or address the certificates name, beside 127.0.0.1 and localhost; repeatable "
-                        "(the router's host, at least, for a cell across hosts)")
-    p.add_argument("--identity", action="append", default=None, metavar="NAME",
-                   help=f"issue only these (default: every identity: {', '.join(IDENTITIES)}); with an existing "
-                        "ca.key in --out, the same CA signs them")
-
-
-def run(args: argparse.Namespace) -> int:
-    from services.bus.acl import IDENTITIES
-
-    idents = args.identity or list(IDENTITIES)
-    unknown = [i for i in idents if i not in IDENTITIES]
-    if unknown:
-        print(f"sgtm certs: unknown identity {', '.join(unknown)} (known: {', '.join(IDENTITIES)})", file=sys.stderr)
-        return 2
-    make_dir(args.out, idents, args.host)
-    print(f"sgtm certs: CA and {len(idents)} certificates in {args.out}: {', '.join(idents)}")
-    return 0

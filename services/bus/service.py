@@ -21,6 +21,7 @@ from schemas.messages import ErrorReply, Message, Ping, Pong
 from services.bus import provenance
 from services.bus.replies import ReplyCache
 from services.bus.session import Bus, BusError, default_cell
+from services.bus.tls import add_tls_arg
 
 log = logging.getLogger("sgtm.service")
 
@@ -144,11 +145,6 @@ def add_bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bus", default=None, help="Zenoh endpoint(s), comma-separated (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
     p.add_argument("--cell", default=None, help="robot cell, the key prefix sgtm/<cell>/ (default: $SGTM_CELL or 'default')")
     add_tls_arg(p)
-
-
-def add_tls_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--tls", default=None, metavar="DIR",
-                   help="join the bus over mutual TLS with DIR/<identity>.pem, made by `sgtm certs` (default: $SGTM_TLS; none: plain TCP)")
 
 
 def setup_logging(name: str) -> None:

@@ -20,6 +20,20 @@ def tls_dir(arg: str | None = None) -> str | None:
     return arg or os.environ.get("SGTM_TLS") or None
 
 
+def add_tls_arg(p) -> None:
+    p.add_argument("--tls", default=None, metavar="DIR",
+                   help="join the bus over mutual TLS with DIR/<identity>.pem, made by `sgtm certs` "
+                        "(default: $SGTM_TLS; none: plain TCP)")
+
+
+def export_tls(arg: str | None) -> str | None:
+    """`--tls DIR` for this process and every process it starts (recorder, services, router):
+    $SGTM_TLS, made absolute since children may run elsewhere. Returns the directory in force."""
+    if arg:
+        os.environ["SGTM_TLS"] = str(Path(arg).resolve())
+    return tls_dir()
+
+
 def tls_endpoints(endpoints: list[str]) -> list[str]:
     out = []
     for e in endpoints:

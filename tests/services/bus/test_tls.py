@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import stat
 import threading
+import time
 
 import pytest
 from cryptography import x509
@@ -84,6 +85,7 @@ def test_tls_cell_roundtrip_and_acl(tls_cell):
         # a client's put on motion/req is dropped by the router: motion never answers it ...
         seen = threading.Event()
         orch.subscribe(orch.key("motion", "rep"), lambda k, p: codec.peek(p).id == "intruder:1" and seen.set())
+        time.sleep(0.3)  # the subscriptions reach the router before anything is sent
         client.put(client.key("motion", "req"), _command("intruder:1"))
         assert not seen.wait(1.5)
         # ... nor runs it: the next command is motion's second, not its third
@@ -91,6 +93,7 @@ def test_tls_cell_roundtrip_and_acl(tls_cell):
         # what the client may publish, it does: the orchestrator sees its request
         got = threading.Event()
         orch.subscribe(orch.key("orchestrator", "req"), lambda k, p: got.set())
+        time.sleep(0.3)
         client.publish("orchestrator", "req", m.RunRollout(id="c:1", tier=1, seed=1))
         assert got.wait(5)
 
