@@ -106,8 +106,9 @@ def cat(path: str, key: str | list[str] | None = None, limit: int | None = None,
     return n
 
 
-# what commands the robot: a recording played to a cell would move (or release) its arms again
-COMMANDS = ("motion/req", "motion/stop")
+# what commands the robot, directly or through the orchestrator's rollout: a recording played
+# to a live cell would move (or release) its arms again
+COMMANDS = ("motion/req", "motion/stop", "orchestrator/req")
 
 
 def commands_robot(key: str) -> bool:

@@ -15,13 +15,13 @@ from schemas import keys
 # identity -> the topics (`<service>/<topic>`, within a cell) it may publish. The services,
 # the recorder and the clients take theirs from the data graph (schemas/keys.py GRAPH), so the
 # bus's own check and the router's agree; the client is `sgtm run`/`bench` and `sgtm stop`.
-_NO_MOTION = {"motion/req", "motion/stop"}
+_COMMANDS = {"motion/req", "motion/stop", "orchestrator/req"}  # what moves the robot (replay/commands.py COMMANDS)
 IDENTITIES: dict[str, tuple[str, ...]] = {
     **{s: keys.GRAPH[s].publishes for s in ("orchestrator", "motion", "sensing", "detection", "tracing", "cagepinch")},
     "recorder": (),
     "client": (*keys.GRAPH["client"].publishes, *keys.GRAPH["stop"].publishes),
-    # `sgtm replay play`: what a recording holds, except what moves the robot
-    "replay": tuple(f"{s}/{t}" for s, ts in keys.TOPICS.items() for t in ts if f"{s}/{t}" not in _NO_MOTION),
+    # `sgtm replay play`: what a recording holds, except what moves the robot (not even with --force)
+    "replay": tuple(f"{s}/{t}" for s, ts in keys.TOPICS.items() for t in ts if f"{s}/{t}" not in _COMMANDS),
     "router": (),
 }
 # identities that hold a liveliness token of their own name (services.bus Service.announce)

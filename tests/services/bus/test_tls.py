@@ -62,7 +62,8 @@ def test_acl_table_is_the_issues():
     assert IDENTITIES["sensing"] == ("sensing/rep",)
     assert IDENTITIES["recorder"] == ()
     assert set(IDENTITIES["client"]) == {"orchestrator/req", "motion/stop"}
-    assert "motion/req" not in IDENTITIES["replay"] and "motion/stop" not in IDENTITIES["replay"]
+    assert not {"motion/req", "motion/stop", "orchestrator/req"} & set(IDENTITIES["replay"])
+    assert "sensing/rep" in IDENTITIES["replay"] and "motion/state" in IDENTITIES["replay"]
     assert identity_of("stop") == identity_of("launcher") == "client"
     acl = access_control()
     assert acl["default_permission"] == "deny"
