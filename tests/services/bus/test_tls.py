@@ -113,3 +113,30 @@ def test_no_certificate_no_session(tls_cell, tmp_path):
     os.remove(tmp_path / "client.key")
     with pytest.raises(BusError, match="sgtm certs"):
         Bus(endpoint, cell="t", name="client", tls=str(tmp_path), connect_timeout=1.0)
+
+
+def test_sgtm_certs_reuses_its_ca_and_refuses_unknown_identities(tmp_path):
+    import subprocess
+
+    from tests.conftest import REPO
+
+    def certs(*args):
+        return subprocess.run([PY, "-m", "sgtm", "certs", "--out", str(tmp_path), *args], cwd=REPO,
+                              capture_output=True, text=True, timeout=60)
+
+    assert certs("--identity", "client", "--host", "robot-pc").returncode == 0
+    ca = (tmp_path / "ca.pem").read_bytes()
+    assert certs("--identity", "motion").returncode == 0 and (tmp_path / "ca.pem").read_bytes() == ca
+    cert = x509.load_pem_x509_certificate((tmp_path / "client.pem").read_bytes())
+    assert "robot-pc" in cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value.get_values_for_type(x509.DNSName)
+    bad = certs("--identity", "nobody")
+    assert bad.returncode == 2 and "unknown identity nobody" in bad.stderr
+
+
+def test_up_and_run_hand_an_absolute_tls_directory_on(tmp_path, monkeypatch):
+    from sgtm.launcher import cell_variables
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("SGTM_TLS", raising=False)
+    assert "SGTM_TLS" not in cell_variables(None, None, None, None)
+    assert cell_variables(None, None, None, None, "certs")["SGTM_TLS"] == str(tmp_path / "certs")
