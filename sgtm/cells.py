@@ -23,18 +23,19 @@ def no_router(endpoint: str) -> CellError:
     return CellError(f"no Zenoh router answers at {endpoint} (start one on that host: `sgtm bus --bus tcp/0.0.0.0:7447`)")
 
 
-def probe(endpoint: str, connect_timeout: float = 5.0) -> Bus:
-    """A session on the bus at `endpoint` that sends nothing, for looking at its cells."""
+def probe(endpoint: str, connect_timeout: float = 5.0, tls: str | None = None) -> Bus:
+    """A session on the bus at `endpoint` that sends nothing, for looking at its cells (over TLS
+    with the certificates of `tls`, else of $SGTM_TLS when set)."""
     try:
-        return Bus(endpoint, name="probe", connect_timeout=connect_timeout)
+        return Bus(endpoint, name="probe", connect_timeout=connect_timeout, tls=tls)
     except BusError:
         raise no_router(endpoint) from None
 
 
-def check_free(endpoint: str, cell: str) -> None:
+def check_free(endpoint: str, cell: str, tls: str | None = None) -> None:
     """`sgtm up --join`: the router answers, and no services of `cell` run there yet (two cells of
     one name would answer each other's requests)."""
-    with probe(endpoint) as bus:
+    with probe(endpoint, tls=tls) as bus:
         there = bus.alive_cells().get(cell)
     if there:
         raise CellError(f"cell {cell!r} already runs on the bus at {endpoint} ({', '.join(sorted(there))}); "

@@ -19,6 +19,7 @@ from services.bus.session import (
     zenoh_config,
 )
 from services.bus.service import Service, add_bus_args, run_service, setup_logging, stop_on_signals
+from services.bus.tls import add_tls_arg, export_tls
 
 __all__ = [
     "DEFAULT_BUS",
@@ -30,6 +31,8 @@ __all__ = [
     "Service",
     "ServiceGone",
     "add_bus_args",
+    "add_tls_arg",
+    "export_tls",
     "bus_endpoints",
     "default_cell",
     "run_service",

@@ -21,6 +21,7 @@ from schemas.messages import ErrorReply, Message, Ping, Pong
 from services.bus import provenance
 from services.bus.replies import ReplyCache
 from services.bus.session import Bus, BusError, default_cell
+from services.bus.tls import add_tls_arg
 
 log = logging.getLogger("sgtm.service")
 
@@ -143,6 +144,7 @@ class Service:
 def add_bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bus", default=None, help="Zenoh endpoint(s), comma-separated (default: $SGTM_BUS or tcp/127.0.0.1:7447)")
     p.add_argument("--cell", default=None, help="robot cell, the key prefix sgtm/<cell>/ (default: $SGTM_CELL or 'default')")
+    add_tls_arg(p)
 
 
 def setup_logging(name: str) -> None:
@@ -180,7 +182,7 @@ def run_service(
     setup_logging(name)
     stop = stop_on_signals()
     try:
-        bus = Bus(args.bus, cell=default_cell(args.cell), name=name)
+        bus = Bus(args.bus, cell=default_cell(args.cell), name=name, tls=args.tls)
     except BusError as e:
         log.error("%s", e)
         return 2
