@@ -74,9 +74,14 @@ class Rollout:
         return self.result
 
 
-def kill_on_request(up: Up, bus: Bus, service: str, skip=lambda msg: False, process: str | None = None) -> float:
-    """SIGKILL `process` (default the service) on the first request to `service` that `skip`
-    passes: the call is in flight. Returns the kill's monotonic time."""
+def work(msg) -> bool:
+    """A request that makes its service work (not the Pings a rollout's provenance sends first)."""
+    return not isinstance(msg, m.Ping)
+
+
+def kill_on_request(up: Up, bus: Bus, service: str, want=work, process: str | None = None) -> float:
+    """SIGKILL `process` (default the service) on the first request to `service` that `want`
+    picks: the call is in flight. Returns the kill's monotonic time."""
     seen = threading.Event()
 
     def on_req(sample) -> None:
@@ -84,7 +89,7 @@ def kill_on_request(up: Up, bus: Bus, service: str, skip=lambda msg: False, proc
             msg = codec.decode(sample.payload.to_bytes(), m.AnyMessage)
         except Exception:
             return
-        if not skip(msg) and not seen.is_set():
+        if want(msg) and not seen.is_set():
             seen.set()
             os.kill(up.pids()[process or service], signal.SIGKILL)
 
@@ -96,8 +101,10 @@ def kill_on_request(up: Up, bus: Bus, service: str, skip=lambda msg: False, proc
     return time.monotonic()
 
 
-def restarted(up: Up, name: str, old_pid: int) -> None:
-    wait_until(lambda: up.pids()[name] != old_pid, 30, what=f"{name} restarted")
+def restarted(up: Up, name: str, old_pid: int) -> float:
+    """Wait for `sgtm up` to start `name` again; the monotonic time it was seen restarted."""
+    wait_until(lambda: up.pids()[name] != old_pid, 30, every=0.1, what=f"{name} restarted")
+    return time.monotonic()
 
 
 @pytest.mark.parametrize("service", ["detection", "tracing", "cagepinch"])
@@ -107,11 +114,11 @@ def test_a_killed_perception_service_is_restarted_and_the_rollout_goes_on(up, bu
     bus.subscribe_samples(bus.key(service, "rep"), lambda s: replies.append(time.monotonic()))
     run = Rollout(bus, steps=2)
     killed = kill_on_request(up, bus, service)
+    again = restarted(up, service, pid)
     report = run.wait(600)
-    restarted(up, service, pid)
     assert isinstance(report, m.RolloutReport), report
     assert report.state == "cut" and report.failure_mode is None, report.detail
-    stall = min(t for t in replies if t > killed) - killed
+    stall = min(t for t in replies if t > again) - killed  # the restarted process's first answer
     print(f"\n{service} killed mid-call: answered again after {stall:.1f} s; the rollout went on ({report.state})")
     assert stall < OUTCOME_S
 
@@ -139,7 +146,7 @@ def test_a_killed_recorder_is_restarted_into_a_file_beside_and_the_rollout_goes_
 def test_a_killed_motion_service_ends_the_rollout_as_D_and_its_restart_serves_the_next(up, bus):
     pid = up.pids()["motion"]
     run = Rollout(bus, steps=3)
-    killed = kill_on_request(up, bus, "motion", skip=lambda msg: isinstance(msg, m.ResetWorld))
+    killed = kill_on_request(up, bus, "motion", want=lambda msg: isinstance(msg, m.MotionCommand) and not isinstance(msg, m.ResetWorld))
     report = run.wait(OUTCOME_S + 30)
     restarted(up, "motion", pid)
     assert isinstance(report, m.RolloutReport), report
@@ -156,7 +163,7 @@ def test_a_killed_motion_service_ends_the_rollout_as_D_and_its_restart_serves_th
 def test_a_killed_sensing_service_ends_the_rollout_as_D(up, bus):
     pid = up.pids()["sensing"]
     run = Rollout(bus, steps=3)
-    killed = kill_on_request(up, bus, "sensing")
+    killed = kill_on_request(up, bus, "sensing", want=lambda msg: isinstance(msg, m.FrameRequest))
     report = run.wait(OUTCOME_S + 30)
     restarted(up, "sensing", pid)
     assert isinstance(report, m.RolloutReport), report

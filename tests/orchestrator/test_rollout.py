@@ -164,6 +164,7 @@ SGTM1_BRANCHES = ("knot:cage-cage", "knot-out-of-reach:exposure", "no-endpoint:e
                   "no-knot:reidemeister", "no-knot:physical-trace", "no-progress:shake")
 
 
+@pytest.mark.slow  # slow: sgtm1's flow has fast tests of its own (tests/orchestrator/test_sgtm1.py)
 def test_sgtm1_runs_over_the_cell_with_its_settings_changed(cell):
     endpoint, _, _, tmp = cell
     res = sgtm_run(endpoint, tmp / "sgtm1.mcap", "--policy", "sgtm1", "--set", "shake_after=2")
@@ -228,6 +229,7 @@ def test_progress_follows_only_its_own_rollout():
     p.close()
 
 
+@pytest.mark.slow  # slow: restarts motion twice; tests/sgtm/test_run.py sees a report without ground truth on fakes
 def test_a_rollout_without_ground_truth_reports_it_unknown(cell, tmp_path):
     """As on the real cell, nothing publishes motion/truth: the rollout runs, its knots and
     untangled are unknown, its failure mode only what the policy saw. (The cell's motion
@@ -279,6 +281,7 @@ def test_a_dead_service_ends_the_rollout_with_a_system_error(cell):
     assert "detection" in r.detail
 
 
+@pytest.mark.slow  # slow: a whole stack of its own; tests/sgtm/test_run.py checks the same stop on fakes
 def test_sigterm_to_sgtm_run_stops_the_services_it_started(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     record = tmp_path / "r.mcap"
