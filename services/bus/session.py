@@ -116,15 +116,21 @@ def open_session(mode: str, endpoints: list[str], connect_timeout: float, tls: s
 class _Pending:
     event: threading.Event = field(default_factory=threading.Event)
     payload: bytes = b""
+    gone: bool = False  # the service's liveliness token went while this call waited
 
 
 class _Caller:
-    """The reply subscription of one service, shared by every call to it from this session."""
+    """The reply subscription of one service, shared by every call to it from this session, and
+    a subscription to its liveliness token: a call learns of the service's death the moment its
+    token goes. (A check of the token by name every few seconds misses a death when the
+    supervisor has restarted the service in between: its new token has the same name.)"""
 
     def __init__(self, bus: "Bus", service: str):
         self.pending: dict[str, _Pending] = {}
         self.lock = threading.Lock()
         self.sub = bus.subscribe_samples(bus.key(service, "rep"), self._on_reply)
+        token = bus.session.liveliness().declare_subscriber(keys.alive_key(bus.cell, service), self._on_token)
+        bus._keep.append(token)
 
     def _on_reply(self, sample: zenoh.Sample) -> None:
         payload = sample.payload.to_bytes()
@@ -133,6 +139,15 @@ class _Caller:
             slot = self.pending.get(rid)
         if slot is not None:
             slot.payload = payload
+            slot.event.set()
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.DELETE:
+            return
+        with self.lock:
+            slots = list(self.pending.values())
+        for slot in slots:
+            slot.gone = True
             slot.event.set()
 
 
@@ -289,16 +304,23 @@ class Bus:
         return reply
 
     def _wait_reply(self, slot: _Pending, service: str, timeout: float, watch_s: float | None) -> bool:
-        if not watch_s:
-            return slot.event.wait(timeout)
+        gone = ServiceGone(f"{service} in cell {self.cell!r} lost its liveliness while a call to it waited "
+                           f"(did it crash? see its log)")
         deadline = time.monotonic() + timeout
-        while not slot.event.wait(max(0.0, min(watch_s, deadline - time.monotonic()))):
-            if time.monotonic() >= deadline:
-                return False
-            if service not in self.alive(timeout=min(1.0, watch_s)) and not slot.event.is_set():
-                raise ServiceGone(f"{service} in cell {self.cell!r} lost its liveliness while a call to it waited "
-                                  f"(did it crash? see its log)")
-        return True
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return bool(slot.payload)
+            if slot.event.wait(min(watch_s, left) if watch_s else left):
+                if slot.payload:
+                    return True
+                if watch_s:  # woken by the token's going
+                    raise gone
+                slot.event.clear()  # without a watch, a call waits out its timeout
+                if slot.payload:
+                    return True
+            elif watch_s and service not in self.alive(timeout=min(1.0, watch_s)) and not slot.event.is_set():
+                raise gone  # gone before the call was sent: no token went while it waited
 
     # --- liveliness ---------------------------------------------------------------------------
 

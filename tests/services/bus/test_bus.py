@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import subprocess
+import time
 import threading
 
 import msgpack
@@ -161,3 +162,41 @@ def test_a_retry_is_answered_from_the_cache_only_for_its_own_client(echo, router
         forged = other.call("echo", msgspec.structs.replace(req, stamp_ns=s.now_ns()), timeout=5)
         assert forged.state_seq > own.state_seq
     assert echo.call("echo", req, timeout=5).state_seq == first.state_seq  # still cached for its client
+
+
+def test_a_call_learns_of_its_services_death_though_a_restart_came_at_once(router):
+    """The supervisor restarts a dead service within a second: a check of its token by name
+    would find the new one and wait the call out; the old token's going ends the call."""
+    import os
+    import signal
+
+    from schemas import messages as m
+    from services.bus import ServiceGone
+    from tests.conftest import wait_services
+
+    def fake():
+        return spawn([PY, "-m", "tests.fake_service", "motion", "--delay", "30"], endpoint=router)
+
+    procs = [fake()]
+    with Bus(router, name="orchestrator") as bus:
+        wait_services(bus, ["motion"], procs)
+        got: list = []
+
+        def call():
+            t0 = time.monotonic()
+            try:
+                bus.call("motion", m.ResetWorld(id="", tier=1, seed=1), timeout=60, watch_s=5.0)
+                got.append(("reply", time.monotonic() - t0))
+            except ServiceGone:
+                got.append(("gone", time.monotonic() - t0))
+
+        t = threading.Thread(target=call, daemon=True)
+        t.start()
+        time.sleep(1.0)
+        os.kill(procs[0].pid, signal.SIGKILL)
+        procs[0].wait(10)
+        procs.append(fake())  # restarted at once, as `sgtm up` does
+        t.join(30)
+        assert got and got[0][0] == "gone" and got[0][1] < 5.0, got
+    for p in procs:
+        stop(p)
