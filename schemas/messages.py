@@ -87,6 +87,10 @@ class CameraFrame(Message, kw_only=True, tag="CameraFrame/1"):
     source: str = ""  # "mujoco", "files:<path>", a camera serial
     depth_unit: float = 0.0  # metres per count of a uint16 depth; 0 with float32 metres
     digest: str = ""  # the frame's content hash (services/sensing/frames.py), "" when not computed
+    # wall clock (ns since the epoch) when the camera was triggered for this frame: its exposure
+    # began no earlier (stamp_ns is when it was sent); 0 when unknown (a rendered or file frame,
+    # a recording made before the field). Not part of the digest: the same pixels are the same frame.
+    captured_ns: int = 0
 
     def image(self) -> "np.ndarray":
         """H x W x 3 uint8: the colour image, or a grey camera's one channel in all three (a

@@ -15,12 +15,13 @@ MM = 0.001  # whole-millimetre depth (a RealSense, a 16-bit PNG) travels as uint
 TENTH_MM = 0.0001  # any other depth up to 6.55 m as counts of this: rounding of at most 0.05 mm
 
 
-def frame_message(seq: int, rgb: np.ndarray, depth: np.ndarray, K: tuple, pose: np.ndarray, source: str) -> m.CameraFrame:
+def frame_message(seq: int, rgb: np.ndarray, depth: np.ndarray, K: tuple, pose: np.ndarray, source: str,
+                  captured_ns: int = 0) -> m.CameraFrame:
     h, w = depth.shape
     d, unit = depth_on_wire(depth)
     f = m.CameraFrame(seq=seq, rgb=Array.of(image_on_wire(rgb)), depth=Array.of(d), depth_unit=unit,
                       intrinsics=m.Intrinsics(width=w, height=h, fx=K[0], fy=K[1], cx=K[2], cy=K[3]),
-                      camera_pose=np.asarray(pose, float).tolist(), source=source)
+                      camera_pose=np.asarray(pose, float).tolist(), source=source, captured_ns=captured_ns)
     return with_digest(f)
 
 

@@ -16,7 +16,6 @@ camera in `camera.json` ({"fx", "fy", "cx", "cy", "world_from_camera": 4x4}).
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import threading
 from pathlib import Path
@@ -25,6 +24,7 @@ import numpy as np
 
 from schemas import messages as m
 from services.bus import Bus, run_service
+from services.sensing.calibration import read_calibration
 from services.sensing.frames import frame_message
 
 log = logging.getLogger("sgtm.sensing")
@@ -88,12 +88,8 @@ class FileSensing:
         self.images = sorted(p for p in self.dir.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg") and not p.stem.endswith("_depth"))
         if not self.images:
             raise SystemExit(f"--dir {folder}: no .png or .jpg images")
-        cam = self.dir / "camera.json"
-        if not cam.exists():
-            raise SystemExit(f"{cam}: missing (fx, fy, cx, cy, world_from_camera)")
-        c = json.loads(cam.read_text())
-        self.K = (float(c["fx"]), float(c["fy"]), float(c["cx"]), float(c["cy"]))
-        self.pose = np.asarray(c.get("world_from_camera", np.eye(4)), float)
+        cal = read_calibration(self.dir / "camera.json")
+        self.K, self.pose = cal.K, cal.world_from_camera
         self.i = 0
 
     def __call__(self, req: m.FrameRequest) -> m.CameraFrame:
