@@ -11,11 +11,16 @@ and a request of an epoch that is no longer the motion's is refused at once: its
 Source `files` serves the images of a folder in name order, looping: `*.png`/`*.jpg` with an
 optional depth beside each (`<stem>_depth.npy` in metres, or `<stem>_depth.png` in mm) and the
 camera in `camera.json` ({"fx", "fy", "cx", "cy", "world_from_camera": 4x4}).
+Sources `phoxi` and `realsense` are real cameras (services/sensing/phoxi_source.py,
+realsense_source.py), with `--serial` and `--calibration FILE`: each request triggers a capture
+after it arrived, never a frame buffered from before (motion replies before the orchestrator
+asks, so the frame is of the world after the move).
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import logging
 import threading
 from pathlib import Path
@@ -112,12 +117,22 @@ class FileSensing:
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--source", choices=["mujoco", "files"], default="mujoco")
+    p.add_argument("--source", choices=["mujoco", "files", "phoxi", "realsense"], default="mujoco",
+                   help="phoxi, realsense: a real camera (pip install sgtm[real]; docs/real_cell.md)")
     p.add_argument("--camera", choices=["phoxi", "legacy"], default="phoxi",
                    help="source mujoco: the real cell's PhoXi (1032x772, default) or the earlier far-away camera")
     p.add_argument("--width", type=int, default=None, help="frame width (default: the camera's own)")
     p.add_argument("--height", type=int, default=None, help="frame height (default: the camera's own)")
     p.add_argument("--dir", default=None, help="folder of frames (source files)")
+    p.add_argument("--serial", default=None, help="phoxi, realsense: the camera's serial number (default: the only one)")
+    p.add_argument("--calibration", default=None, help="phoxi, realsense: calibration JSON (world_from_camera; "
+                   "fx, fy, cx, cy where the camera gives none), as `sgtm calibrate camera` writes it")
+    p.add_argument("--cti", default=None, help="phoxi: the GenTL producer (default: the .cti files in GENICAM_GENTL64_PATH)")
+    p.add_argument("--components", default="Intensity,Range", help="phoxi: the components to enable (default Intensity,Range)")
+    p.add_argument("--range-unit", type=float, default=None,
+                   help="phoxi: metres per range unit (default: the device's Scan3dDistanceUnit, else 0.001)")
+    p.add_argument("--realsense-image", choices=["color", "infrared"], default="color",
+                   help="realsense: the image depth comes with (infrared: grey, depth's own pixels)")
 
 
 def make_handler(args, bus: Bus):
@@ -125,6 +140,22 @@ def make_handler(args, bus: Bus):
         if not args.dir:
             raise SystemExit("--source files needs --dir FOLDER")
         return FileSensing(args.dir)
+    if args.source in ("phoxi", "realsense"):
+        if not args.calibration:
+            raise SystemExit(f"--source {args.source} needs --calibration FILE (world_from_camera)")
+        if args.source == "realsense":
+            from services.sensing.realsense_source import RealsenseSensing
+
+            cam = RealsenseSensing(read_calibration(args.calibration, need_intrinsics=False), args.serial,
+                                    args.width, args.height, args.realsense_image)
+        else:
+            from services.sensing.phoxi_source import PhoxiSensing
+
+            # intrinsics: the device's where it gives them, else the file's (checked when a frame comes)
+            cam = PhoxiSensing(read_calibration(args.calibration, need_intrinsics=False), args.serial, args.cti,
+                               tuple(c for c in args.components.split(",") if c), args.range_unit)
+        atexit.register(cam.close)  # the camera is released for the next process (a GigE device is one client's)
+        return cam
     return SimSensing(bus, args.width, args.height, args.camera)
 
 

@@ -102,3 +102,97 @@ def test_viky_frames_are_captured_after_the_request(tmp_path, components):
 def test_no_such_serial_lists_the_devices(tmp_path):
     with pytest.raises(SystemExit, match=r"no camera with serial SN9; found: 0 \(Viky\), 1 \(Viky\), 2 \(Viky\)"):
         PhoxiSensing(calibration(tmp_path), serial="SN9", cti=VIKY)
+
+
+class FakeNode:
+    def __init__(self, value=None, symbolics=(), on_execute=None):
+        self.value, self.symbolics, self.on_execute = value, symbolics, on_execute
+
+    def execute(self):
+        self.on_execute()
+
+
+class FakeBuffer:
+    def __init__(self, stamp):
+        self.stamp, self.queued = stamp, False
+        c = type("C", (), {"data_format": "Mono8", "width": 2, "height": 1, "data": np.array([stamp % 200, 1], np.uint8)})
+        self.payload = type("P", (), {"components": [c]})
+
+    def queue(self):
+        self.queued = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.queue()
+
+
+class FakeTriggeredCamera:
+    """What PhoxiSensing uses of harvesters, for a camera with a software trigger and a frame
+    left in its stream from before the request (a PhoXi is not at hand)."""
+
+    def __init__(self):
+        self.stale = [FakeBuffer(1)]
+        self.triggered_at: list[int] = []
+        nodes = {"TriggerMode": FakeNode("Off"), "TriggerSource": FakeNode("Line0"),
+                 "TriggerSoftware": FakeNode(on_execute=lambda: self.triggered_at.append(time.time_ns()))}
+        self.remote_device = type("R", (), {"node_map": type("NM", (), {**nodes, "has_node": lambda _, n: n in nodes})()})()
+        self.acquiring = False
+
+    def start(self):
+        self.acquiring = True
+
+    def is_acquiring(self):
+        return self.acquiring
+
+    def try_fetch(self, timeout):
+        return self.stale.pop() if self.stale else None
+
+    def fetch(self, timeout):
+        assert self.triggered_at and not self.stale, "fetched before the trigger or with a stale frame queued"
+        return FakeBuffer(len(self.triggered_at))
+
+    def stop(self):
+        self.acquiring = False
+
+    def destroy(self):
+        pass
+
+
+def test_a_triggered_camera_drops_what_it_buffered_and_triggers_per_request(tmp_path, monkeypatch):
+    from services.sensing import phoxi_source
+
+    cam_dev = FakeTriggeredCamera()
+    info = type("I", (), {"serial_number": "SN1", "model": "PhoXi 3D Scanner M"})
+    harvester = type("H", (), {"add_file": lambda s, f: None, "update": lambda s: None, "reset": lambda s: None,
+                               "device_info_list": [info], "create": lambda s, i: cam_dev})
+    monkeypatch.setattr(phoxi_source, "import_real", lambda name: type("core", (), {"Harvester": harvester}))
+    cam = PhoxiSensing(calibration(tmp_path), cti=VIKY, components=("Intensity", "Range"))
+    nm = cam_dev.remote_device.node_map
+    assert cam.triggered and cam_dev.acquiring and (nm.TriggerMode.value, nm.TriggerSource.value) == ("On", "Software")
+    received = time.time_ns()
+    f = cam(m.FrameRequest(id="t:1"))
+    assert len(cam_dev.triggered_at) == 1 and received <= f.captured_ns <= cam_dev.triggered_at[0]
+    assert f.source == "phoxi:SN1" and f.rgb.numpy()[0, 0, 0] == 1 and not f.depth_m().any()
+    cam.close()
+    assert not cam_dev.acquiring
+
+
+def test_the_service_arguments_make_a_phoxi_source(tmp_path):
+    import argparse
+
+    from services.sensing.service import add_args, make_handler
+
+    calibration(tmp_path)
+    p = argparse.ArgumentParser()
+    add_args(p)
+    args = p.parse_args(["--source", "phoxi", "--serial", "2", "--cti", VIKY, "--components", "Intensity",
+                         "--calibration", str(tmp_path / "calibration.json")])
+    cam = make_handler(args, bus=None)
+    try:
+        assert cam(m.FrameRequest(id="t:1")).source == "phoxi:2"
+    finally:
+        cam.close()
+    with pytest.raises(SystemExit, match="needs --calibration"):
+        make_handler(p.parse_args(["--source", "phoxi"]), bus=None)
