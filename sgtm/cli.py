@@ -25,6 +25,7 @@ VERBS = {
     "eval": "sgtm.eval_perception",
     "perceive": "sgtm.perceive",
     "certs": "sgtm.certs_cli",
+    "calibrate": "sgtm.calibrate_cli",
 }
 # whole programs of their own, handed their arguments untouched
 PROGRAMS = {

@@ -11,6 +11,9 @@ and a request of an epoch that is no longer the motion's is refused at once: its
 Source `files` serves the images of a folder in name order, looping: `*.png`/`*.jpg` with an
 optional depth beside each (`<stem>_depth.npy` in metres, or `<stem>_depth.png` in mm) and the
 camera in `camera.json` ({"fx", "fy", "cx", "cy", "world_from_camera": 4x4}).
+`--calibration FILE` (what `sgtm calibrate camera` writes, or any file with those keys): the
+camera every frame carries, for either source: files reads it instead of `camera.json`; mujoco
+gives it instead of the simulated PhoXi's own (the calibration a simulated cell's rig gets).
 """
 
 from __future__ import annotations
@@ -30,8 +33,24 @@ from services.sensing.frames import frame_message
 log = logging.getLogger("sgtm.sensing")
 
 
+def read_camera(path: Path) -> tuple[tuple, np.ndarray, tuple | None]:
+    """(fx, fy, cx, cy), world_from_camera and (width, height) or None of a camera.json or a
+    calibration file; a bad file is a one-line SystemExit."""
+    try:
+        c = json.loads(Path(path).read_text())
+        K = tuple(float(c[k]) for k in ("fx", "fy", "cx", "cy"))
+        pose = np.asarray(c.get("world_from_camera", np.eye(4)), float)
+        if pose.shape != (4, 4):
+            raise ValueError(f"world_from_camera is {pose.shape}, not 4 x 4")
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise SystemExit(f"{path}: not a camera file (fx, fy, cx, cy, world_from_camera): {type(e).__name__}: {e}") from None
+    size = (int(c["width"]), int(c["height"])) if "width" in c and "height" in c else None
+    return K, pose, size
+
+
 class SimSensing:
-    def __init__(self, bus: Bus, width: int | None, height: int | None, camera: str = "phoxi", wait_s: float = 5.0):
+    def __init__(self, bus: Bus, width: int | None, height: int | None, camera: str = "phoxi", wait_s: float = 5.0,
+                 calibration: str | None = None):
         from services.world.world import World
 
         self.world = World()
@@ -41,6 +60,7 @@ class SimSensing:
         self.latest: m.SimState | None = None
         self.cv = threading.Condition()
         self.seq = 0
+        self.calibration = read_camera(Path(calibration)) if calibration else None
         bus.subscribe_typed("motion", "state", self._on_state)  # a payload that does not decode is logged, dropped
 
     def _on_state(self, state: m.SimState) -> None:
@@ -72,28 +92,31 @@ class SimSensing:
             from services.world.camera import Camera
 
             self.camera = Camera(self.world, *self.size, kind=self.kind)
+            size = self.calibration[2] if self.calibration else None
+            if size and size != (self.camera.width, self.camera.height):
+                raise ValueError(f"--calibration is of a {size[0]}x{size[1]} camera, the frames are "
+                                 f"{self.camera.width}x{self.camera.height}")
         self.world.set_state({k: a.numpy() for k, a in state.state.items()})
         # noise and lighting: a pure function of the state's render seed (the motion service
         # derives it from the world seed and the states since the reset)
         f = self.camera.render(seed=state.render_seed, world_seed=state.seed)
         self.seq += 1
-        return frame_message(self.seq, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco")
+        K, pose = (self.calibration[0], self.calibration[1]) if self.calibration else (f.intrinsics, f.world_from_camera)
+        return frame_message(self.seq, f.rgb, f.depth, K, pose, "mujoco")
 
 
 class FileSensing:
-    def __init__(self, folder: str):
+    def __init__(self, folder: str, calibration: str | None = None):
         self.dir = Path(folder)
         if not self.dir.is_dir():
             raise SystemExit(f"--dir {folder}: no such folder")
         self.images = sorted(p for p in self.dir.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg") and not p.stem.endswith("_depth"))
         if not self.images:
             raise SystemExit(f"--dir {folder}: no .png or .jpg images")
-        cam = self.dir / "camera.json"
+        cam = Path(calibration) if calibration else self.dir / "camera.json"
         if not cam.exists():
             raise SystemExit(f"{cam}: missing (fx, fy, cx, cy, world_from_camera)")
-        c = json.loads(cam.read_text())
-        self.K = (float(c["fx"]), float(c["fy"]), float(c["cx"]), float(c["cy"]))
-        self.pose = np.asarray(c.get("world_from_camera", np.eye(4)), float)
+        self.K, self.pose, _ = read_camera(cam)
         self.i = 0
 
     def __call__(self, req: m.FrameRequest) -> m.CameraFrame:
@@ -122,14 +145,17 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--width", type=int, default=None, help="frame width (default: the camera's own)")
     p.add_argument("--height", type=int, default=None, help="frame height (default: the camera's own)")
     p.add_argument("--dir", default=None, help="folder of frames (source files)")
+    p.add_argument("--calibration", default=None, metavar="FILE",
+                   help="the camera the frames carry (intrinsics, world_from_camera): `sgtm calibrate camera`'s output; "
+                        "source files: instead of DIR/camera.json, source mujoco: instead of the simulated PhoXi's")
 
 
 def make_handler(args, bus: Bus):
     if args.source == "files":
         if not args.dir:
             raise SystemExit("--source files needs --dir FOLDER")
-        return FileSensing(args.dir)
-    return SimSensing(bus, args.width, args.height, args.camera)
+        return FileSensing(args.dir, args.calibration)
+    return SimSensing(bus, args.width, args.height, args.camera, calibration=args.calibration)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -15,8 +15,8 @@ import numpy as np
 
 from services.sensing.calibration import Board, inv, rt_matrix
 
-# where the board lies in the gripper: unknown to the calibration (it finds it)
-GRIPPER_FROM_BOARD = rt_matrix(np.diag([1.0, -1.0, -1.0]) @ np.array(
+# where the board's body lies in the gripper: unknown to the calibration (it finds it)
+GRIPPER_FROM_BODY = rt_matrix(np.diag([1.0, -1.0, -1.0]) @ np.array(
     [[np.cos(0.2), -np.sin(0.2), 0], [np.sin(0.2), np.cos(0.2), 0], [0, 0, 1.0]]), [0.012, -0.018, 0.065])
 
 
@@ -24,6 +24,14 @@ def _rot(axis, ang) -> np.ndarray:
     a = np.asarray(axis, float) / np.linalg.norm(axis)
     K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
     return np.eye(3) + np.sin(ang) * K + (1 - np.cos(ang)) * K @ K
+
+
+def gripper_from_board(board: Board) -> np.ndarray:
+    """The board's own frame (OpenCV's: origin at the first corner of the squares, z into the
+    board) in the gripper: MuJoCo lays the texture with its top-left corner at the box face's
+    (-x, +y) corner, the image's rows along -y."""
+    hx, hy = board.squares_x * board.square_m / 2, board.squares_y * board.square_m / 2
+    return GRIPPER_FROM_BODY @ rt_matrix(np.diag([1.0, -1.0, -1.0]), [-hx, hy, 0.002])
 
 
 def board_world(board: Board, folder: Path):
@@ -97,7 +105,7 @@ def render_views(folder: Path, n: int = 12, seed: int = 0, world_seed: int = 3, 
             mujoco.mj_forward(world.model, world.data)
             f = cam.render(seed=100 + k, world_seed=world_seed)
             greys.append(f.rgb[..., 0].copy())
-            W_g = W_b @ inv(GRIPPER_FROM_BOARD)
+            W_g = W_b @ inv(GRIPPER_FROM_BODY)
             true_g.append(W_g)
             reported_g.append(joint_noise(W_g, rng))
         cam.use_rig(world_seed)
