@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+GOOD_VIEWS = 10  # what the test on rendered views used (12): fewer still solve, worse
 
 
 def _board_args(p: argparse.ArgumentParser) -> None:
@@ -23,7 +24,7 @@ def _board_args(p: argparse.ArgumentParser) -> None:
 
     b = Board()
     p.add_argument("--board", default=f"{b.squares_x}x{b.squares_y}", metavar="NXxNY",
-                   help=f"the board's squares across x down (default {b.squares_x}x{b.squares_y})")
+                   help=f"the board: squares across x squares down (default {b.squares_x}x{b.squares_y})")
     p.add_argument("--square", type=float, default=b.square_m, metavar="M", help=f"a square's side in metres, as printed (default {b.square_m})")
     p.add_argument("--marker", type=float, default=b.marker_m, metavar="M", help=f"a marker's side in metres (default {b.marker_m})")
     p.add_argument("--dictionary", default=b.dictionary, help=f"the ArUco dictionary (default {b.dictionary})")
@@ -94,6 +95,9 @@ def _camera(args) -> int:
           f"board residual {result['residual_mm_rms']:.2f} mm, {result['residual_deg_rms']:.3f} deg RMS -> {args.out}")
     if result["images_skipped"]:
         print(f"  board not found in: {', '.join(result['images_skipped'])}")
+    if len(result["images_used"]) < GOOD_VIEWS:
+        print(f"  only {len(result['images_used'])} views: {GOOD_VIEWS} or more, tilted 20-45 degrees about different "
+              "axes, give a calibration within 2 mm and 0.5 degree (docs/real_cell.md)")
     return 0
 
 
