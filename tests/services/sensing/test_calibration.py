@@ -147,3 +147,34 @@ def test_sensing_reads_a_calibration_file(tmp_path):
     f.write_text(json.dumps({"fx": 1.0}))
     with pytest.raises(SystemExit, match="not a camera file"):
         read_camera(f)
+
+
+def test_mujoco_sensing_frames_carry_the_calibration(tmp_path):
+    from schemas import messages as m
+    from schemas.messages import Array
+    from services.sensing.service import SimSensing
+
+    class StubBus:  # SimSensing only subscribes; the state is handed to it directly
+        def subscribe_typed(self, *a, **k):
+            pass
+
+    pose = np.eye(4)
+    pose[:3, 3] = [0.1, -0.05, 1.0]
+    f = tmp_path / "calibration.json"
+    f.write_text(json.dumps({"fx": 300.0, "fy": 301.0, "cx": 159.5, "cy": 119.5, "world_from_camera": pose.tolist(),
+                             "width": 320, "height": 240}))
+    s = SimSensing(StubBus(), 320, 240, calibration=str(f))
+    w = s.world
+    s._on_state(m.SimState(seq=1, sim_time_s=0.0, tier=1, seed=3, cable=Array.of(w.cable_points()),
+                           state={k: Array.of(np.asarray(v)) for k, v in w.get_state().items()}))
+    frame = s(m.FrameRequest(id="a", min_state_seq=1))
+    K = frame.intrinsics
+    assert (K.fx, K.fy, K.cx, K.cy, K.width, K.height) == (300.0, 301.0, 159.5, 119.5, 320, 240)
+    assert np.allclose(frame.camera_pose, pose)
+    s.camera.close()
+    other = SimSensing(StubBus(), 160, 120, calibration=str(f))  # frames of another size than the calibration's
+    other._on_state(m.SimState(seq=1, sim_time_s=0.0, tier=1, seed=3, cable=Array.of(w.cable_points()),
+                               state={k: Array.of(np.asarray(v)) for k, v in w.get_state().items()}))
+    with pytest.raises(ValueError, match="320x240 camera"):
+        other(m.FrameRequest(id="b", min_state_seq=1))
+    other.camera.close()
