@@ -29,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 
 from schemas import messages as m
-from services.sensing.calibration import Calibration
+from services.sensing.camera_file import Calibration
 from services.sensing.frames import frame_message
 from services.sensing.hardware import import_real, pick_device
 

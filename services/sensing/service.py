@@ -15,6 +15,10 @@ Sources `phoxi` and `realsense` are real cameras (services/sensing/phoxi_source.
 realsense_source.py), with `--serial` and `--calibration FILE`: each request triggers a capture
 after it arrived, never a frame buffered from before (motion replies before the orchestrator
 asks, so the frame is of the world after the move).
+`--calibration FILE` (what `sgtm calibrate camera` writes, or any file with those keys,
+services/sensing/camera_file.py): the camera every frame carries; files reads it instead of
+`camera.json`, mujoco gives it instead of the simulated PhoXi's own, and the real sources take
+`world_from_camera` from it (and the intrinsics where the device gives none).
 """
 
 from __future__ import annotations
@@ -29,14 +33,15 @@ import numpy as np
 
 from schemas import messages as m
 from services.bus import Bus, run_service
-from services.sensing.calibration import read_calibration
+from services.sensing.camera_file import read_calibration
 from services.sensing.frames import frame_message
 
 log = logging.getLogger("sgtm.sensing")
 
 
 class SimSensing:
-    def __init__(self, bus: Bus, width: int | None, height: int | None, camera: str = "phoxi", wait_s: float = 5.0):
+    def __init__(self, bus: Bus, width: int | None, height: int | None, camera: str = "phoxi", wait_s: float = 5.0,
+                 calibration: str | None = None):
         from services.world.world import World
 
         self.world = World()
@@ -46,6 +51,7 @@ class SimSensing:
         self.latest: m.SimState | None = None
         self.cv = threading.Condition()
         self.seq = 0
+        self.calibration = read_calibration(calibration) if calibration else None
         bus.subscribe_typed("motion", "state", self._on_state)  # a payload that does not decode is logged, dropped
 
     def _on_state(self, state: m.SimState) -> None:
@@ -77,23 +83,29 @@ class SimSensing:
             from services.world.camera import Camera
 
             self.camera = Camera(self.world, *self.size, kind=self.kind)
+            size = self.calibration.size if self.calibration else None
+            if size and size != (self.camera.width, self.camera.height):
+                raise ValueError(f"--calibration is of a {size[0]}x{size[1]} camera, the frames are "
+                                 f"{self.camera.width}x{self.camera.height}")
         self.world.set_state({k: a.numpy() for k, a in state.state.items()})
         # noise and lighting: a pure function of the state's render seed (the motion service
         # derives it from the world seed and the states since the reset)
         f = self.camera.render(seed=state.render_seed, world_seed=state.seed)
         self.seq += 1
-        return frame_message(self.seq, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco")
+        cal = self.calibration
+        K, pose = (cal.K, cal.world_from_camera) if cal else (f.intrinsics, f.world_from_camera)
+        return frame_message(self.seq, f.rgb, f.depth, K, pose, "mujoco")
 
 
 class FileSensing:
-    def __init__(self, folder: str):
+    def __init__(self, folder: str, calibration: str | None = None):
         self.dir = Path(folder)
         if not self.dir.is_dir():
             raise SystemExit(f"--dir {folder}: no such folder")
         self.images = sorted(p for p in self.dir.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg") and not p.stem.endswith("_depth"))
         if not self.images:
             raise SystemExit(f"--dir {folder}: no .png or .jpg images")
-        cal = read_calibration(self.dir / "camera.json")
+        cal = read_calibration(calibration or self.dir / "camera.json")
         self.K, self.pose = cal.K, cal.world_from_camera
         self.i = 0
 
@@ -125,8 +137,10 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--height", type=int, default=None, help="frame height (default: the camera's own)")
     p.add_argument("--dir", default=None, help="folder of frames (source files)")
     p.add_argument("--serial", default=None, help="phoxi, realsense: the camera's serial number (default: the only one)")
-    p.add_argument("--calibration", default=None, help="phoxi, realsense: calibration JSON (world_from_camera; "
-                   "fx, fy, cx, cy where the camera gives none), as `sgtm calibrate camera` writes it")
+    p.add_argument("--calibration", default=None, metavar="FILE",
+                   help="the camera the frames carry, as `sgtm calibrate camera` writes it: files: instead of "
+                        "DIR/camera.json; mujoco: instead of the simulated PhoXi's; phoxi, realsense (needed): "
+                        "world_from_camera, and fx, fy, cx, cy where the camera gives none")
     p.add_argument("--cti", default=None, help="phoxi: the GenTL producer (default: the .cti files in GENICAM_GENTL64_PATH)")
     p.add_argument("--components", default="Intensity,Range", help="phoxi: the components to enable (default Intensity,Range)")
     p.add_argument("--range-unit", type=float, default=None,
@@ -139,7 +153,7 @@ def make_handler(args, bus: Bus):
     if args.source == "files":
         if not args.dir:
             raise SystemExit("--source files needs --dir FOLDER")
-        return FileSensing(args.dir)
+        return FileSensing(args.dir, args.calibration)
     if args.source in ("phoxi", "realsense"):
         if not args.calibration:
             raise SystemExit(f"--source {args.source} needs --calibration FILE (world_from_camera)")
@@ -156,7 +170,7 @@ def make_handler(args, bus: Bus):
                                tuple(c for c in args.components.split(",") if c), args.range_unit)
         atexit.register(cam.close)  # the camera is released for the next process (a GigE device is one client's)
         return cam
-    return SimSensing(bus, args.width, args.height, args.camera)
+    return SimSensing(bus, args.width, args.height, args.camera, calibration=args.calibration)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from schemas import messages as m
-from services.sensing.calibration import read_calibration
+from services.sensing.camera_file import read_calibration
 from services.sensing.hardware import pick_device
 from services.sensing.phoxi_source import Part, PhoxiSensing, decode_parts
 
