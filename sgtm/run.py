@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import msgspec
+
 from schemas import messages as m
 from sgtm.seeds import EVAL_SEED_START
 
@@ -64,10 +66,34 @@ class Progress:
         self.bar.close()
 
 
-def rollout(bus, req: m.RunRollout, wall_limit_s: float = 4 * 3600) -> m.RolloutReport:
-    """Ask the cell's orchestrator for one rollout; ServiceGone if it dies meanwhile, and a
-    RemoteError of kind "busy" at once if the cell runs another client's rollout."""
-    return bus.call("orchestrator", req, timeout=wall_limit_s, watch_s=5.0)
+REJOIN_S = 30.0  # how long a lost orchestrator may take to be seen again before the rollout counts as lost
+
+
+def rollout(bus, req: m.RunRollout, wall_limit_s: float = 4 * 3600, on_rejoin=None) -> m.RolloutReport:
+    """Ask the cell's orchestrator for one rollout; a RemoteError of kind "busy" at once if the
+    cell runs another client's rollout. When the orchestrator's liveliness goes, it is looked for
+    again for REJOIN_S: one that answers "busy <this rollout>" lived through a lost router (every
+    token goes while the router restarts), and the same request is sent again, which it answers
+    from its retry cache when the rollout ends; else ServiceGone (it died with the rollout: D)."""
+    from schemas import codec
+    from services.bus import BusError, ServiceGone
+
+    # one id and stamp for every try: the orchestrator knows a repeat of the rollout it runs
+    req = msgspec.structs.replace(req, id=req.id or bus.next_id(), stamp_ns=req.stamp_ns or codec.now_ns())
+    deadline = time.monotonic() + wall_limit_s
+    while True:
+        try:
+            return bus.call("orchestrator", req, timeout=max(1.0, deadline - time.monotonic()), watch_s=5.0)
+        except ServiceGone:
+            try:
+                bus.wait_for(["orchestrator"], timeout=REJOIN_S)
+                alive = bus.call("orchestrator", m.Ping(id=""), timeout=10).text == f"busy {req.id}"
+            except BusError:  # not back, or not answering
+                alive = False
+            if not alive:
+                raise
+            if on_rejoin:
+                on_rejoin()
 
 
 def wait_idle(bus, every_s: float = 2.0) -> None:
@@ -149,7 +175,8 @@ def run(args) -> int:
             progress = Progress(args.time_limit, req.id)
             bus.subscribe_typed("orchestrator", "status", progress)
             try:
-                report = rollout(bus, req)
+                report = rollout(bus, req, on_rejoin=lambda: print(
+                    "sgtm run: the bus was lost for a moment; the orchestrator still runs this rollout", file=sys.stderr))
             except RemoteError as e:
                 if e.kind != "busy":
                     raise

@@ -7,7 +7,8 @@ tests/test_kills.py` shows them):
   next command and the rollout ends as D; the next rollout is served on a fresh reset;
 - sensing: renders motion's latest state, which a restarted sensing has not got: D;
 - the orchestrator: its client is told D (the orchestrator's liveliness is lost);
-- the router: restarted; every service reconnects by itself.
+- the router: restarted; every service reconnects by itself, and the rollout in flight goes on
+  (its client finds the orchestrator again, still running it, and waits for its report).
 Each outcome within 60 s of the kill."""
 
 from __future__ import annotations
@@ -63,8 +64,10 @@ class Rollout:
         threading.Thread(target=self._run, args=(bus, req), daemon=True).start()
 
     def _run(self, bus, req) -> None:
+        from sgtm.run import rollout  # as `sgtm run` asks: a lost router is ridden out
+
         try:
-            self.result = bus.call("orchestrator", req, timeout=900, watch_s=5.0)
+            self.result = rollout(bus, req, wall_limit_s=900)
         except BusError as e:
             self.result = e
         self.ended_at = time.monotonic()
@@ -203,8 +206,10 @@ def test_a_killed_router_is_restarted_and_every_service_reconnects(up, bus):
     restarted(up, "bus", pid)
     wait_until(lambda: set(NEEDED) <= bus.alive(timeout=1.0), OUTCOME_S, every=0.5, what="every service back")
     back = time.monotonic() - killed
-    result = run.wait(OUTCOME_S + 60)
+    result = run.wait(600)
     print(f"\nrouter killed: restarted, every service reconnected after {back:.1f} s; the rollout in flight: "
           f"{result.state + ' ' + (result.failure_mode or '') if isinstance(result, m.RolloutReport) else result}")
+    assert isinstance(result, m.RolloutReport), result
+    assert result.state == "cut", result.detail
     again = Rollout(bus, steps=1).wait(600)
     assert isinstance(again, m.RolloutReport) and again.state == "cut", again
