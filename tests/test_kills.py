@@ -213,3 +213,39 @@ def test_a_killed_router_is_restarted_and_every_service_reconnects(up, bus):
     assert result.state == "cut", result.detail
     again = Rollout(bus, steps=1).wait(600)
     assert isinstance(again, m.RolloutReport) and again.state == "cut", again
+
+
+def children(pid: int) -> list[tuple[int, str]]:
+    """(pid, command line) of a process's children."""
+    out = []
+    for task in os.listdir(f"/proc/{pid}/task"):
+        for c in open(f"/proc/{pid}/task/{task}/children").read().split():
+            out.append((int(c), open(f"/proc/{c}/cmdline", "rb").read().replace(b"\0", b" ").decode()))
+    return out
+
+
+def test_a_run_whose_own_recorder_dies_says_so_and_exits_non_zero(up, bus):
+    import subprocess
+
+    from tests.conftest import PY, REPO
+
+    record = up.tmp / "own.mcap"
+    run = subprocess.Popen([PY, "-m", "sgtm", "run", "--tier", str(TIER), "--seed", str(SEED), "--max-steps", "2",
+                            "--bus", up.endpoint, "--cell", CELL, "--record", str(record)],
+                           cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = threading.Event()
+        sub = bus.subscribe_samples(bus.key("detection", "req"), lambda s: seen.set())
+        assert seen.wait(300), "no detection request"
+        sub.undeclare()
+        rec = [pid for pid, cmd in children(run.pid) if " record " in f" {cmd} "]
+        assert rec, children(run.pid)
+        os.kill(rec[0], signal.SIGKILL)
+        out, err = run.communicate(timeout=600)
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert run.returncode == 1, err[-2000:]
+    assert "the recorder died during the rollout" in err and str(record) in err, err[-2000:]
+    assert "rollout tier 1" in out  # the report is printed all the same
+    print("\nsgtm run's own recorder killed: the report printed, the cut file named, exit 1")
