@@ -109,8 +109,24 @@ def _pull_targets(pa: np.ndarray, pb: np.ndarray, separation: float, lift: float
     raise Refusal(f"the grippers cannot stand {separation:.2f} m apart along this axis within reach")
 
 
-def cage_pinch_dilation(world: World, cage, pinch, separation: float, cage_arm: str | None, lift: float,
-                        wrist_amp: float, wrist_hz: float, layout_forward: float) -> Outcome:
+@dataclass
+class CagePinchPlan:
+    """A cage-pinch dilation's points, every one checked before anything moves: the arms,
+    the grasps, straight up, the pull apart (with the wrist's motion) and the lay-down."""
+    arm_c: str
+    arm_p: str
+    cage: np.ndarray
+    pinch: np.ndarray
+    up: dict[str, np.ndarray]
+    pull: dict[str, np.ndarray]
+    lay: dict[str, np.ndarray]
+    wrist_amp: float
+    wrist_hz: float
+
+
+def plan_cage_pinch(cage, pinch, separation: float, cage_arm: str | None, lift: float, wrist_amp: float,
+                    wrist_hz: float, layout_forward: float) -> CagePinchPlan:
+    """The waypoints of a cage-pinch dilation (every motion backend's), or Refusal."""
     c, p = _p(cage), _p(pinch)
     safety.check_separation(separation)
     if not 0.0 <= lift <= 0.2:
@@ -130,14 +146,21 @@ def cage_pinch_dilation(world: World, cage, pinch, separation: float, cage_arm: 
     up = {arm_c: np.array([*c[:2], tc[2]]), arm_p: np.array([*p[:2], tp[2]])}
     for arm, xyz in up.items():
         _need_reach(arm, xyz, "lift")
+    return CagePinchPlan(arm_c, arm_p, c, p, up, {arm_c: tc, arm_p: tp}, {arm_c: lay_c, arm_p: lay_p},
+                         wrist_amp, wrist_hz)
+
+
+def cage_pinch_dilation(world: World, cage, pinch, separation: float, cage_arm: str | None, lift: float,
+                        wrist_amp: float, wrist_hz: float, layout_forward: float) -> Outcome:
+    pl = plan_cage_pinch(cage, pinch, separation, cage_arm, lift, wrist_amp, wrist_hz, layout_forward)
     out = Outcome()
-    out.took(world.pinch(arm_p, p), "pinch")  # secure the knot first, then the cage on the free-end side
-    out.took(world.cage(arm_c, c), "cage")
+    out.took(world.pinch(pl.arm_p, pl.pinch), "pinch")  # secure the knot first, then the cage on the free-end side
+    out.took(world.cage(pl.arm_c, pl.cage), "cage")
     # the motion goes on whatever the grasps did, as on the robot
-    out.robot_time_s += world.move_arms(up, DEFAULT_SPEED)
-    out.robot_time_s += world.move_arms({arm_c: tc, arm_p: tp}, DEFAULT_SPEED, wrist_amp=wrist_amp, wrist_hz=wrist_hz)
-    out.robot_time_s += world.move_arms({arm_c: lay_c, arm_p: lay_p}, DEFAULT_SPEED)
-    _release_and_home(world, out, (arm_c, arm_p))
+    out.robot_time_s += world.move_arms(pl.up, DEFAULT_SPEED)
+    out.robot_time_s += world.move_arms(pl.pull, DEFAULT_SPEED, wrist_amp=wrist_amp, wrist_hz=wrist_hz)
+    out.robot_time_s += world.move_arms(pl.lay, DEFAULT_SPEED)
+    _release_and_home(world, out, (pl.arm_c, pl.arm_p))
     return out
 
 
@@ -216,7 +239,19 @@ def incremental_reidemeister_stage(world: World, left, right, stage: int, n_stag
     return out
 
 
-def exposure(world: World, grasp, target, arm: str | None) -> Outcome:
+@dataclass
+class ExposurePlan:
+    """An exposure's points, every one checked before anything moves: the grasp, straight up,
+    carried over the target, down onto it."""
+    arm: str
+    grasp: np.ndarray
+    lift: np.ndarray
+    carry: np.ndarray
+    target: np.ndarray
+
+
+def plan_exposure(grasp, target, arm: str | None) -> ExposurePlan:
+    """The waypoints of an exposure (every motion backend's), or Refusal."""
     g, t = _p(grasp), _p(target)
     arm = _one_arm(g, arm)
     _need_reach(arm, g, "exposure grasp")
@@ -224,12 +259,17 @@ def exposure(world: World, grasp, target, arm: str | None) -> Outcome:
     lifted = [np.array([*g[:2], g[2] + LIFT_CLEAR]), np.array([*t[:2], t[2] + LIFT_CLEAR])]
     for xyz, what in ((t, "exposure target"), (lifted[0], "exposure lift"), (lifted[1], "exposure carry")):
         _need_reach(arm, xyz, what)
+    return ExposurePlan(arm, g, lifted[0], lifted[1], t)
+
+
+def exposure(world: World, grasp, target, arm: str | None) -> Outcome:
+    pl = plan_exposure(grasp, target, arm)
     out = Outcome()
-    out.took(world.pinch(arm, g))
-    out.robot_time_s += world.move(arm, lifted[0], DEFAULT_SPEED)
-    out.robot_time_s += world.move(arm, lifted[1], DEFAULT_SPEED)
-    out.robot_time_s += world.move(arm, t, DEFAULT_SPEED)
-    _release_and_home(world, out, (arm,))
+    out.took(world.pinch(pl.arm, pl.grasp))
+    out.robot_time_s += world.move(pl.arm, pl.lift, DEFAULT_SPEED)
+    out.robot_time_s += world.move(pl.arm, pl.carry, DEFAULT_SPEED)
+    out.robot_time_s += world.move(pl.arm, pl.target, DEFAULT_SPEED)
+    _release_and_home(world, out, (pl.arm,))
     return out
 
 
@@ -392,6 +432,13 @@ def physical_trace(world: World, hold, cage, stroke: float, max_strokes: int, sp
                                point=tuple(round(float(x), 4) for x in up))
 
 
+def partial_separation(cmd: m.PartialCagePinchDilation) -> float:
+    """A partial dilation's final separation: the grasps' distance plus `extra_m`, or Refusal."""
+    if not 0.0 < cmd.extra_m <= 0.2:
+        raise Refusal(f"extra {cmd.extra_m} m outside (0, 0.2] m")
+    return float(np.linalg.norm(np.asarray(cmd.cage)[:2] - np.asarray(cmd.pinch)[:2])) + cmd.extra_m
+
+
 def execute(world: World, cmd: m.Message) -> m.PrimitiveResult:
     """Run one primitive command; refusals and grasp misses come back in the result."""
     tag = cmd.__struct_config__.tag
@@ -405,10 +452,8 @@ def execute(world: World, cmd: m.Message) -> m.PrimitiveResult:
             o = cage_pinch_dilation(world, cmd.cage, cmd.pinch, cmd.separation_m, cmd.cage_arm, cmd.lift_m,
                                     cmd.wrist_amplitude_rad, cmd.wrist_frequency_hz, cmd.layout_forward_m)
         elif isinstance(cmd, m.PartialCagePinchDilation):
-            if not 0.0 < cmd.extra_m <= 0.2:
-                raise Refusal(f"extra {cmd.extra_m} m outside (0, 0.2] m")
-            sep = float(np.linalg.norm(np.asarray(cmd.cage)[:2] - np.asarray(cmd.pinch)[:2])) + cmd.extra_m
-            o = cage_pinch_dilation(world, cmd.cage, cmd.pinch, sep, cmd.cage_arm, cmd.lift_m, 0.0, 0.0, 0.0)
+            o = cage_pinch_dilation(world, cmd.cage, cmd.pinch, partial_separation(cmd), cmd.cage_arm, cmd.lift_m,
+                                    0.0, 0.0, 0.0)
         elif isinstance(cmd, m.ReidemeisterMove):
             o = reidemeister_move(world, cmd.left_grasp, cmd.right_grasp, cmd.lift_m, cmd.spread_m, cmd.layout)
         elif isinstance(cmd, m.CageCageDilation):
