@@ -4,7 +4,8 @@ Backend `mujoco` owns the simulated world: after each command it publishes the w
 on `motion/state` (what sensing renders), the robot's state on `motion/robot` (joints from IK
 of the grippers' poses, services/motion/robot_state.py) and the ground truth on `motion/truth`
 (evaluation only), before it replies, so a frame asked for after the reply shows the new state.
-Backend `yumi` drives a real ABB YuMi; it is not part of this build.
+Backend `yumi` (`--controller http://HOST`, user and password from SGTM_RWS_USER /
+SGTM_RWS_PASSWORD) drives a real ABB YuMi over Robot Web Services: services/motion/yumi_backend.py.
 
 A command during which the physics blows up (services/world/world.py `Unstable`: a MuJoCo
 bad-state warning, a non-finite or absurd velocity) is answered with an ErrorReply (failed),
@@ -173,11 +174,23 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=1_000_000)
     p.add_argument("--no-truth", action="store_true",
                    help="publish no ground truth, as a real cell cannot: rollouts report knots and untangled as unknown")
+    p.add_argument("--controller", default="http://192.168.125.1",
+                   help="yumi: the controller's RWS address (SGTM_RWS_USER / SGTM_RWS_PASSWORD: its login)")
+    p.add_argument("--rws-timeout", type=float, default=2.0, help="yumi: seconds an RWS call may take (then retried)")
+    p.add_argument("--confirm-reset", choices=["stdin", "auto"], default="stdin",
+                   help="yumi: after a ResetWorld's homing, wait for an operator's Enter (stdin) or not (auto: fakes, tests)")
 
 
 def make_handler(args, bus: Bus):
     if args.backend == "yumi":
-        raise SystemExit("the yumi backend needs the robot's driver (not in this build); use --backend mujoco")
+        from services.motion.yumi_backend import YumiMotion, auto_confirm, stdin_confirm
+        from services.robot.rws import Controller
+
+        user, password = os.environ.get("SGTM_RWS_USER"), os.environ.get("SGTM_RWS_PASSWORD")
+        ctl, stopper = (Controller(args.controller, user, password, timeout_s=args.rws_timeout) for _ in range(2))
+        motion = YumiMotion(bus, ctl, stopper, auto_confirm if args.confirm_reset == "auto" else stdin_confirm)
+        bus.subscribe_typed("motion", "stop", motion.on_stop)
+        return motion
     motion = SimMotion(bus, args.tier, args.seed, publish_truth=not args.no_truth)
     bus.subscribe_typed("motion", "stop", motion.on_stop)
     return motion
