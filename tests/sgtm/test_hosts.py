@@ -6,6 +6,7 @@ the slow one compares real rollouts on joined cells with `sgtm bench --jobs 2`'s
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import threading
 import time
@@ -174,3 +175,32 @@ def test_bench_on_two_joined_cells_equals_bench_jobs_2(bus_router, tmp_path):
     assert all(r["state"] != "error" for r in a), [r["detail"] for r in a]
     for c in cells:  # each cell recorded the rollout it ran
         assert requests_and_busy(tmp_path / f"{c}.mcap") == (1, 0), c
+
+
+def test_a_cell_joins_a_tls_router_with_its_certificates(tmp_path):
+    """A router on mutual TLS (another host's) and a cell of fakes that joins it with `--tls`:
+    every service of the cell holds its token there, and the orchestrator answers a client."""
+    from services.bus.acl import IDENTITIES
+    from services.bus.certs import make_dir
+
+    certs = tmp_path / "certs"
+    make_dir(certs, list(IDENTITIES))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = spawn([PY, "-m", "sgtm", "bus", "--bus", endpoint, "--tls", str(certs)])
+    cell = None
+    try:
+        with Bus(endpoint, cell="a", name="client", tls=str(certs), connect_timeout=15) as client:
+            cell = spawn([PY, "-m", "sgtm", "up", "--join", endpoint, "--cell", "a", "--tls", str(certs),
+                          "--compose", compose_file(tmp_path / "a.yaml", reset_delay_s=0.0),
+                          "--record", str(tmp_path / "a.mcap")])
+            wait_until(lambda: CELL <= client.alive_cells().get("a", set()), timeout=180, what="the joined cell on TLS")
+            assert client.call("orchestrator", m.Ping(id=""), timeout=20).text == "idle"
+        # without certificates the same join gets no session
+        out = subprocess.run([PY, "-m", "sgtm", "up", "--join", endpoint, "--cell", "c", "--compose",
+                              compose_file(tmp_path / "c.yaml", reset_delay_s=0.0)], cwd=REPO, capture_output=True,
+                             text=True, timeout=60, env={k: v for k, v in os.environ.items() if k != "SGTM_TLS"})
+        assert out.returncode == 1 and "no Zenoh router answers" in out.stderr, out.stderr[-1000:]
+    finally:
+        if cell is not None:
+            stop(cell)
+        stop(router)
