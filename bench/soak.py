@@ -72,6 +72,7 @@ def main() -> int:
                 r = bus.call("orchestrator", req, timeout=1800, watch_s=5.0)
                 rows.append({"rollout": k + 1, "seed": args.seed + k, "state": r.state, "actions": r.actions,
                              "wall_s": r.wall_time_s, "procs": reading(up.pids())})
+                (out / "soak.json").write_text(json.dumps({"args": vars(args), "rows": rows}, indent=1))  # so far
     finally:
         if up.p.poll() is None:
             up.stop()

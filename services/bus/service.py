@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ctypes
 import logging
 import os
 import queue
@@ -120,6 +121,7 @@ class Service:
                 self._serve_one(payload)
             except Exception:  # one request's trouble (publishing its reply) never ends the worker
                 log.exception("%s: serving a request of %d bytes failed", self.name, len(payload))
+            release_free_memory()
 
     def _serve_one(self, payload: bytes) -> None:
         # a retry (the same bytes: id and stamp) of a request already handled gets the same
@@ -139,6 +141,25 @@ class Service:
                 self._answered.put(seen, out)
         self.bus.put(key, out)
         self.served += 1
+
+
+def _libc_trim():
+    try:
+        return ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc: nothing to hand back this way
+        return None
+
+
+_TRIM = _libc_trim()
+
+
+def release_free_memory() -> None:
+    """Hand the heap's free memory back to the system after a request (under 1 ms). Without it
+    a request's peak (a frame as float arrays, a rollout's pixel maps) stays resident wherever a
+    live object sits above it in the heap: bench/soak.py saw the orchestrator step up 47 MB in
+    one rollout of 50 and never come down, though nothing leaked."""
+    if _TRIM is not None:
+        _TRIM(0)
 
 
 def add_bus_args(p: argparse.ArgumentParser) -> None:
