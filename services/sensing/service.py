@@ -83,10 +83,10 @@ class SimSensing:
             from services.world.camera import Camera
 
             self.camera = Camera(self.world, *self.size, kind=self.kind)
-            size = self.calibration.size if self.calibration else None
-            if size and size != (self.camera.width, self.camera.height):
-                raise ValueError(f"--calibration is of a {size[0]}x{size[1]} camera, the frames are "
-                                 f"{self.camera.width}x{self.camera.height}")
+        size = self.calibration.size if self.calibration else None
+        if size and size != (self.camera.width, self.camera.height):  # every request: never a frame with it
+            raise ValueError(f"--calibration is of a {size[0]}x{size[1]} camera, the frames are "
+                             f"{self.camera.width}x{self.camera.height}")
         self.world.set_state({k: a.numpy() for k, a in state.state.items()})
         # noise and lighting: a pure function of the state's render seed (the motion service
         # derives it from the world seed and the states since the reset)

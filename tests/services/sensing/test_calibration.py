@@ -179,6 +179,7 @@ def test_mujoco_sensing_frames_carry_the_calibration(tmp_path):
     other = SimSensing(StubBus(), 160, 120, calibration=str(f))  # frames of another size than the calibration's
     other._on_state(m.SimState(seq=1, sim_time_s=0.0, tier=1, seed=3, cable=Array.of(w.cable_points()),
                                state={k: Array.of(np.asarray(v)) for k, v in w.get_state().items()}))
-    with pytest.raises(ValueError, match="320x240 camera"):
-        other(m.FrameRequest(id="b", min_state_seq=1))
+    for rid in ("b", "c"):  # refused every time, not only the first
+        with pytest.raises(ValueError, match="320x240 camera"):
+            other(m.FrameRequest(id=rid, min_state_seq=1))
     other.camera.close()
