@@ -20,7 +20,7 @@ from schemas import messages as m
 
 log = logging.getLogger("sgtm.frames")
 
-CACHE_BYTES = 64 * 2**20  # ~11 PhoXi frames of 5.6 MB: a step uses one to three
+CACHE_BYTES = 32 * 2**20  # ~13 PhoXi frames of 2.4 MB (grey, 16-bit depth): a step uses one to three
 WAIT_S = 2.0  # how long a reference waits for its frame to arrive
 UNRESOLVED = "unresolved frame"
 
