@@ -146,17 +146,25 @@ def test_a_killed_recorder_is_restarted_into_a_file_beside_and_the_rollout_goes_
     print(f"\nrecorder killed: restarted into {beside[-1].name}; the first file reads back {cut} messages")
 
 
-def test_a_killed_motion_service_ends_the_rollout_as_D_and_its_restart_serves_the_next(up, bus):
-    pid = up.pids()["motion"]
+def ends_as_D(up: Up, bus: Bus, service: str, want, says: str, when: str) -> m.RolloutReport:
+    """Kill `service` on the first request `want` picks; the rollout must end as D, its detail
+    saying `says`, within OUTCOME_S of the kill, and `sgtm up` restart the service."""
+    pid = up.pids()[service]
     run = Rollout(bus, steps=3)
-    killed = kill_on_request(up, bus, "motion", want=lambda msg: isinstance(msg, m.MotionCommand) and not isinstance(msg, m.ResetWorld))
+    killed = kill_on_request(up, bus, service, want=want)
     report = run.wait(OUTCOME_S + 30)
-    restarted(up, "motion", pid)
+    restarted(up, service, pid)
     assert isinstance(report, m.RolloutReport), report
-    assert report.state == "error" and report.failure_mode == "D" and "restarted" in report.detail, report.detail
+    assert report.state == "error" and report.failure_mode == "D" and says in report.detail, report.detail
     took = run.ended_at - killed
-    print(f"\nmotion killed mid-command: D after {took:.1f} s ({report.detail})")
+    print(f"\n{service} killed {when}: D after {took:.1f} s ({report.detail})")
     assert took < OUTCOME_S
+    return report
+
+
+def test_a_killed_motion_service_ends_the_rollout_as_D_and_its_restart_serves_the_next(up, bus):
+    report = ends_as_D(up, bus, "motion", lambda msg: isinstance(msg, m.MotionCommand) and not isinstance(msg, m.ResetWorld),
+                       "restarted", "mid-command")
     # the next rollout runs on the restarted service, from its own reset, with frames of its world
     again = Rollout(bus, steps=1).wait(600)
     assert isinstance(again, m.RolloutReport) and again.state == "cut", again
@@ -164,16 +172,7 @@ def test_a_killed_motion_service_ends_the_rollout_as_D_and_its_restart_serves_th
 
 
 def test_a_killed_sensing_service_ends_the_rollout_as_D(up, bus):
-    pid = up.pids()["sensing"]
-    run = Rollout(bus, steps=3)
-    killed = kill_on_request(up, bus, "sensing", want=lambda msg: isinstance(msg, m.FrameRequest))
-    report = run.wait(OUTCOME_S + 30)
-    restarted(up, "sensing", pid)
-    assert isinstance(report, m.RolloutReport), report
-    assert report.state == "error" and report.failure_mode == "D" and "sensing" in report.detail, report.detail
-    took = run.ended_at - killed
-    print(f"\nsensing killed mid-render: D after {took:.1f} s ({report.detail})")
-    assert took < OUTCOME_S
+    ends_as_D(up, bus, "sensing", lambda msg: isinstance(msg, m.FrameRequest), "sensing", "mid-render")
 
 
 def test_a_killed_orchestrator_is_reported_to_its_client_as_D(up, bus):
