@@ -87,4 +87,8 @@ def start_recorder(endpoint: str, cell: str, record: str) -> subprocess.Popen:
 
 def drain(stream) -> None:
     """Read a child's pipe to its end in a thread, so that its writes never block on a full pipe."""
-    threading.Thread(target=lambda: [None for _ in iter(stream.readline, b"")], daemon=True).start()
+    def read_all() -> None:
+        for _ in iter(stream.readline, b""):
+            pass
+
+    threading.Thread(target=read_all, daemon=True).start()

@@ -157,7 +157,7 @@ def release_free_memory() -> None:
     """Hand the heap's free memory back to the system after a request (under 1 ms). Without it
     a request's peak (a frame as float arrays, a rollout's pixel maps) stays resident wherever a
     live object sits above it in the heap: bench/soak.py saw the orchestrator step up 47 MB in
-    one rollout of 50 and never come down, though nothing leaked."""
+    one rollout of 50 and keep it for the 19 rollouts after, though nothing leaked."""
     if _TRIM is not None:
         _TRIM(0)
 
