@@ -8,13 +8,17 @@ bench reads, for every process `sgtm up` started, its resident memory less share
 bench/fuzz.py) and its count of open file descriptors (/proc/PID/fd). Prints a table per
 process: at the 5th rollout and at the last, the growth in percent (target: under 10%), file
 descriptors at both (target: no growth), and the restarts seen (a process whose pid changed).
-Writes DIR/soak.json with every reading.
+One reading is noisy: sensing's swings by ~15% from one rollout to the next (the renderer's
+memory follows what the frame shows: measured flat over repeated renders of one scene), so the
+growth is also given between the medians of five readings at each end (rollouts 3-7 and the
+last five), which is what the target is checked on. Writes DIR/soak.json with every reading.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import tempfile
 import time
@@ -45,6 +49,12 @@ def reading(pids: dict[str, int]) -> dict[str, dict]:
         except OSError:
             out[name] = {"pid": pid, "rss_mb": None, "fds": None}
     return out
+
+
+def window_median(rows: list[dict], name: str) -> float | None:
+    """The median resident memory of `name` over these rollouts' readings (None if it has none)."""
+    xs = [r["procs"][name]["rss_mb"] for r in rows if r["procs"].get(name, {}).get("rss_mb")]
+    return float(statistics.median(xs)) if xs else None
 
 
 def main() -> int:
@@ -85,19 +95,22 @@ def main() -> int:
         states[r["state"]] = states.get(r["state"], 0) + 1
     print(f"soak: {len(rows)} rollouts ({', '.join(f'{v} {k}' for k, v in sorted(states.items()))}) in "
           f"{time.monotonic() - t0:.0f} s; readings at rollout {rows[min(4, len(rows) - 1)]['rollout']} and {rows[-1]['rollout']}")
-    print("| process | RSS at 5th (MB) | RSS at last (MB) | growth | fds at 5th | fds at last | restarts |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print("| process | RSS at 5th (MB) | RSS at last (MB) | growth | median 3rd-7th (MB) | median last 5 (MB) | growth "
+          "of medians | fds at 5th | fds at last | restarts |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     worst = 0.0
     for name in sorted(last):
         a, b = first.get(name, {}), last[name]
         restarts = len({r["procs"][name]["pid"] for r in rows if name in r["procs"]}) - 1
-        if a.get("rss_mb") and b.get("rss_mb"):
-            g = 100 * (b["rss_mb"] - a["rss_mb"]) / a["rss_mb"]
-            worst = max(worst, g)
-            print(f"| {name} | {a['rss_mb']:.1f} | {b['rss_mb']:.1f} | {g:+.1f}% | {a['fds']} | {b['fds']} | {restarts} |")
+        ma, mb = window_median(rows[2:7], name), window_median(rows[-5:], name)
+        if a.get("rss_mb") and b.get("rss_mb") and ma and mb:
+            g, gm = 100 * (b["rss_mb"] - a["rss_mb"]) / a["rss_mb"], 100 * (mb - ma) / ma
+            worst = max(worst, gm)
+            print(f"| {name} | {a['rss_mb']:.1f} | {b['rss_mb']:.1f} | {g:+.1f}% | {ma:.1f} | {mb:.1f} | {gm:+.1f}% | "
+                  f"{a['fds']} | {b['fds']} | {restarts} |")
         else:
-            print(f"| {name} | - | - | - | - | - | {restarts} |")
-    print(f"worst growth {worst:+.1f}% (target < 10%); results in {out / 'soak.json'}")
+            print(f"| {name} | - | - | - | - | - | - | - | - | {restarts} |")
+    print(f"worst growth of the medians {worst:+.1f}% (target < 10%); results in {out / 'soak.json'}")
     return 0
 
 

@@ -98,6 +98,7 @@ class FakeController:
         self.pp: dict[str, str] = {}
         self.events: list[dict] = []  # {"kind": "move"/"grip", "arm", "mode", "pos"} in execution order
         self.requests: list[str] = []
+        self.stop_ns: list[int] = []  # time.time_ns() at each RAPID stop request's arrival (bench/estop.py)
         self._halt = threading.Event()
         self._thread: threading.Thread | None = None
         fake = self
@@ -201,6 +202,7 @@ class FakeController:
             self._thread.start()
             return 204, None
         if path == "rw/rapid/execution" and action == "stop":
+            self.stop_ns.append(time.time_ns())
             self._halt.set()
             if self._thread is not None:
                 self._thread.join(5.0)

@@ -198,18 +198,45 @@ def reidemeister_path(left, right, lift: float, spread: float, layout: bool = Tr
     return path
 
 
-def _grasp_both(world: World, left: np.ndarray, right: np.ndarray, out: Outcome) -> None:
-    _need_reach("left", left, "left grasp")
-    _need_reach("right", right, "right grasp")
-    for arm, xyz in (("left", left), ("right", right)):
+@dataclass
+class ReidemeisterPlan:
+    """A Reidemeister move's points, every one checked before anything moves: the two pinch
+    grasps and the waypoints after them (reidemeister_path)."""
+    left: np.ndarray
+    right: np.ndarray
+    path: list[dict[str, np.ndarray]]
+
+
+def plan_reidemeister(left, right, lift: float, spread: float, layout: bool = True) -> ReidemeisterPlan:
+    """The points of a Reidemeister move (every motion backend's), or Refusal."""
+    l, r = _p(left), _p(right)
+    path = reidemeister_path(l, r, lift, spread, layout)
+    _need_reach("left", l, "left grasp")
+    _need_reach("right", r, "right grasp")
+    return ReidemeisterPlan(l, r, path)
+
+
+def check_stage(stage: int, n_stages: int) -> None:
+    if not 2 <= n_stages <= 10 or not 0 <= stage < n_stages:
+        raise Refusal(f"stage {stage} of {n_stages}: need 2 <= n_stages <= 10 and 0 <= stage < n_stages")
+
+
+def stage_waypoint(pl: ReidemeisterPlan, stage: int, n_stages: int) -> dict[str, np.ndarray]:
+    """Where a middle stage (1..n-2) of the staged move takes the arms: its share of the way out."""
+    f = stage / (n_stages - 1)
+    return {a: pl.path[0][a] + f * (pl.path[1][a] - pl.path[0][a]) for a in ARMS}
+
+
+def _grasp_both(world: World, pl: ReidemeisterPlan, out: Outcome) -> None:
+    for arm, xyz in (("left", pl.left), ("right", pl.right)):
         out.took(world.pinch(arm, xyz), arm)
 
 
 def reidemeister_move(world: World, left, right, lift: float, spread: float, layout: bool = True) -> Outcome:
-    path = reidemeister_path(left, right, lift, spread, layout)
+    pl = plan_reidemeister(left, right, lift, spread, layout)
     out = Outcome()
-    _grasp_both(world, _p(left), _p(right), out)
-    for wp in path:
+    _grasp_both(world, pl, out)
+    for wp in pl.path:
         out.robot_time_s += world.move_arms(wp, DEFAULT_SPEED)
     _release_and_home(world, out)
     return out
@@ -218,23 +245,20 @@ def reidemeister_move(world: World, left, right, lift: float, spread: float, lay
 def incremental_reidemeister_stage(world: World, left, right, stage: int, n_stages: int, lift: float, spread: float) -> Outcome:
     """Stage 0 grasps and rises; stages 1..n-2 go a share of the way out; the last lays the
     cable out and lets go. The policy looks at the cable between stages."""
-    if not 2 <= n_stages <= 10 or not 0 <= stage < n_stages:
-        raise Refusal(f"stage {stage} of {n_stages}: need 2 <= n_stages <= 10 and 0 <= stage < n_stages")
-    path = reidemeister_path(left, right, lift, spread)
+    check_stage(stage, n_stages)
+    pl = plan_reidemeister(left, right, lift, spread)
     out = Outcome()
     if stage == 0:
-        _grasp_both(world, _p(left), _p(right), out)
-        out.robot_time_s += world.move_arms(path[0], DEFAULT_SPEED)
+        _grasp_both(world, pl, out)
+        out.robot_time_s += world.move_arms(pl.path[0], DEFAULT_SPEED)
         return out
     held = [world.grip_state(a)["mode"] for a in ARMS]
     if stage < n_stages - 1:
-        f = stage / (n_stages - 1)
-        wp = {a: path[0][a] + f * (path[1][a] - path[0][a]) for a in ARMS}
-        out.robot_time_s += world.move_arms(wp, DEFAULT_SPEED)
+        out.robot_time_s += world.move_arms(stage_waypoint(pl, stage, n_stages), DEFAULT_SPEED)
         out.notes.append(f"holding: {held}")
         return out
-    out.robot_time_s += world.move_arms(path[1], DEFAULT_SPEED)
-    out.robot_time_s += world.move_arms(path[2], DEFAULT_SPEED)
+    out.robot_time_s += world.move_arms(pl.path[1], DEFAULT_SPEED)
+    out.robot_time_s += world.move_arms(pl.path[2], DEFAULT_SPEED)
     _release_and_home(world, out)
     return out
 
@@ -273,9 +297,20 @@ def exposure(world: World, grasp, target, arm: str | None) -> Outcome:
     return out
 
 
-def cage_cage_dilation(world: World, a, b, separation: float, lift: float) -> Outcome:
-    """SGTM 1.0's untangling: cage at both points (the cable slides through both), lift, pull
-    apart along their axis to `separation`, lay the cable down where the grippers stand."""
+@dataclass
+class CageCagePlan:
+    """A cage-cage dilation's points, every one checked before anything moves."""
+    arm_a: str
+    arm_b: str
+    a: np.ndarray
+    b: np.ndarray
+    up: dict[str, np.ndarray]
+    pull: dict[str, np.ndarray]
+    lay: dict[str, np.ndarray]
+
+
+def plan_cage_cage(a, b, separation: float, lift: float) -> CageCagePlan:
+    """The points of a cage-cage dilation (every motion backend's), or Refusal."""
     pa, pb = _p(a), _p(b)
     safety.check_separation(separation)
     if not 0.0 <= lift <= 0.2:
@@ -288,13 +323,19 @@ def cage_cage_dilation(world: World, a, b, separation: float, lift: float) -> Ou
     lay = {arm_a: np.array([*ta[:2], LAYOUT_Z]), arm_b: np.array([*tb[:2], LAYOUT_Z])}
     for arm, xyz in (*up.items(), *lay.items()):
         _need_reach(arm, xyz, "cage-cage waypoint")
+    return CageCagePlan(arm_a, arm_b, pa, pb, up, {arm_a: ta, arm_b: tb}, lay)
+
+
+def cage_cage_dilation(world: World, a, b, separation: float, lift: float) -> Outcome:
+    """SGTM 1.0's untangling: cage at both points (the cable slides through both), lift, pull
+    apart along their axis to `separation`, lay the cable down where the grippers stand."""
+    pl = plan_cage_cage(a, b, separation, lift)
     out = Outcome()
-    for arm, xyz in ((arm_a, pa), (arm_b, pb)):
+    for arm, xyz in ((pl.arm_a, pl.a), (pl.arm_b, pl.b)):
         out.took(world.cage(arm, xyz), f"cage {arm}")
-    out.robot_time_s += world.move_arms(up, DEFAULT_SPEED)
-    out.robot_time_s += world.move_arms({arm_a: ta, arm_b: tb}, DEFAULT_SPEED)
-    out.robot_time_s += world.move_arms(lay, DEFAULT_SPEED)
-    _release_and_home(world, out, (arm_a, arm_b))
+    for wp in (pl.up, pl.pull, pl.lay):
+        out.robot_time_s += world.move_arms(wp, DEFAULT_SPEED)
+    _release_and_home(world, out, (pl.arm_a, pl.arm_b))
     return out
 
 
@@ -313,9 +354,19 @@ def shake_path(grasp: np.ndarray, place: np.ndarray, lift: float, amplitude: flo
     return path, 4 * amplitude * frequency
 
 
-def shake(world: World, grasp, place, lift: float, amplitude: float, frequency: float, cycles: int, seed: int,
-          arm: str | None) -> Outcome:
-    """SGTM 1.0's randomized reset: pinch, lift, shake in strokes, lay down at `place`, let go."""
+@dataclass
+class ShakePlan:
+    """A shake's points, every one checked before anything moves: the grasp, then
+    shake_path's waypoints (the strokes, path[2:-1], at `speed`)."""
+    arm: str
+    grasp: np.ndarray
+    path: list[np.ndarray]
+    speed: float
+
+
+def plan_shake(grasp, place, lift: float, amplitude: float, frequency: float, cycles: int, seed: int,
+               arm: str | None) -> ShakePlan:
+    """The points of a shake (every motion backend's), or Refusal."""
     g, pl = _p(grasp), _p(place)
     if not 0.05 <= lift <= ARM_Z_MAX:
         raise Refusal(f"lift {lift} m outside [0.05, {ARM_Z_MAX}] m")
@@ -327,14 +378,21 @@ def shake(world: World, grasp, place, lift: float, amplitude: float, frequency: 
     safety.check_speed(speed, "the strokes' speed")
     for xyz in path:
         _need_reach(arm, xyz, "shake waypoint")
+    return ShakePlan(arm, g, path, speed)
+
+
+def shake(world: World, grasp, place, lift: float, amplitude: float, frequency: float, cycles: int, seed: int,
+          arm: str | None) -> Outcome:
+    """SGTM 1.0's randomized reset: pinch, lift, shake in strokes, lay down at `place`, let go."""
+    pl = plan_shake(grasp, place, lift, amplitude, frequency, cycles, seed, arm)
     out = Outcome()
-    out.took(world.pinch(arm, g))
-    out.robot_time_s += world.move(arm, path[0], DEFAULT_SPEED)
-    out.robot_time_s += world.move(arm, path[1], DEFAULT_SPEED)
-    for xyz in path[2:-1]:
-        out.robot_time_s += world.move(arm, xyz, speed)
-    out.robot_time_s += world.move(arm, path[-1], DEFAULT_SPEED)
-    _release_and_home(world, out, (arm,))
+    out.took(world.pinch(pl.arm, pl.grasp))
+    out.robot_time_s += world.move(pl.arm, pl.path[0], DEFAULT_SPEED)
+    out.robot_time_s += world.move(pl.arm, pl.path[1], DEFAULT_SPEED)
+    for xyz in pl.path[2:-1]:
+        out.robot_time_s += world.move(pl.arm, xyz, pl.speed)
+    out.robot_time_s += world.move(pl.arm, pl.path[-1], DEFAULT_SPEED)
+    _release_and_home(world, out, (pl.arm,))
     return out
 
 

@@ -20,8 +20,11 @@ cable is laid out (`--confirm-reset stdin`: the prompt in the service's log, ans
 standard input; `auto`: confirmed at once, for the fake controller and tests). The tier and
 seed only label the rollout: the cell's cable is what the operator laid.
 
-Planned here: Exposure, CagePinchDilation, PartialCagePinchDilation, ResetWorld; every other
-primitive is refused ("not yet planned for the YuMi backend").
+Planned here: every primitive but PhysicalTrace (Exposure, CagePinchDilation and its partial
+form, ReidemeisterMove and its staged form, CageCageDilation, Shake, ResetWorld). PhysicalTrace
+is refused with its reason: its knot check is a strand held back at the cage's jaws, which the
+simulation reads off its contacts (services/world/world.py cage_walls) and the YuMi has no
+sensor for (the SmartGripper reports its jaws' position, not a strand pushing on them).
 """
 from __future__ import annotations
 
@@ -45,7 +48,8 @@ from services.world.world import APPROACH_HEIGHT, APPROACH_SPEED
 log = logging.getLogger("sgtm.motion.yumi")
 
 WIDTH = {"open": 0.025, "cage": rapid.CAGE_MM / 1000.0, "pinch": 0.007}  # SmartGripper: 0-25 mm stroke
-PLANNED = (m.Exposure, m.CagePinchDilation, m.PartialCagePinchDilation, m.ResetWorld)
+PLANNED = (m.Exposure, m.CagePinchDilation, m.PartialCagePinchDilation, m.ReidemeisterMove,
+           m.IncrementalReidemeisterStage, m.CageCageDilation, m.Shake, m.ResetWorld)
 JOINT_TOL = 0.01  # rad: after a program the arms are where it ends, or it did not finish
 
 
@@ -141,6 +145,58 @@ class YumiMotion:
                 pn.release_and_home((pl.arm_c, pl.arm_p), DEFAULT_SPEED)
                 return [True, True]
             return run
+        if isinstance(cmd, (m.ReidemeisterMove, m.IncrementalReidemeisterStage)):
+            staged = isinstance(cmd, m.IncrementalReidemeisterStage)
+            if staged:
+                P.check_stage(cmd.stage, cmd.n_stages)
+            pl = P.plan_reidemeister(cmd.left_grasp, cmd.right_grasp, cmd.lift_m, cmd.spread_m,
+                                     True if staged else cmd.layout)
+            stage, last = (cmd.stage, cmd.n_stages - 1) if staged else (None, None)
+
+            def run(pn: Planner):
+                if stage in (None, 0):
+                    for arm, xyz in (("left", pl.left), ("right", pl.right)):
+                        pn.grasp(arm, xyz, "pinch", DEFAULT_SPEED, APPROACH_HEIGHT, APPROACH_SPEED)
+                    pn.move(pl.path[0], DEFAULT_SPEED)
+                    if stage == 0:
+                        return [True, True]
+                    waypoints = pl.path[1:]
+                elif stage < last:
+                    pn.move(P.stage_waypoint(pl, stage, last + 1), DEFAULT_SPEED)
+                    return []
+                else:
+                    waypoints = pl.path[1:]
+                for wp in waypoints:
+                    pn.move(wp, DEFAULT_SPEED)
+                pn.release_and_home(("left", "right"), DEFAULT_SPEED)
+                return [True, True] if stage is None else []
+            return run
+        if isinstance(cmd, m.CageCageDilation):
+            pl = P.plan_cage_cage(cmd.a, cmd.b, cmd.separation_m, cmd.lift_m)
+
+            def run(pn: Planner):
+                for arm, xyz in ((pl.arm_a, pl.a), (pl.arm_b, pl.b)):
+                    pn.grasp(arm, xyz, "cage", DEFAULT_SPEED, APPROACH_HEIGHT, APPROACH_SPEED)
+                for wp in (pl.up, pl.pull, pl.lay):
+                    pn.move(wp, DEFAULT_SPEED)
+                pn.release_and_home((pl.arm_a, pl.arm_b), DEFAULT_SPEED)
+                return [True, True]
+            return run
+        if isinstance(cmd, m.Shake):
+            pl = P.plan_shake(cmd.grasp, cmd.place, cmd.lift_m, cmd.amplitude_m, cmd.frequency_hz, cmd.cycles,
+                              cmd.seed, cmd.arm)
+
+            def run(pn: Planner):
+                pn.grasp(pl.arm, pl.grasp, "pinch", DEFAULT_SPEED, APPROACH_HEIGHT, APPROACH_SPEED)
+                for k, xyz in enumerate(pl.path):
+                    stroke = 2 <= k < len(pl.path) - 1
+                    pn.move({pl.arm: xyz}, pl.speed if stroke else DEFAULT_SPEED)
+                pn.release_and_home((pl.arm,), DEFAULT_SPEED)
+                return [True]
+            return run
+        if isinstance(cmd, m.PhysicalTrace):
+            raise P.Refusal("PhysicalTrace is not planned for the YuMi backend: its knot check is a strand held "
+                            "back at the cage's jaws, which the YuMi has no sensor for")
         if isinstance(cmd, m.ResetWorld):
             if cmd.tier not in (1, 2, 3) or cmd.seed < 0:
                 raise P.Refusal(f"no initial state for tier {cmd.tier}, seed {cmd.seed} (tiers 1-3, seeds >= 0)")

@@ -2,13 +2,18 @@
 straight tool line cut into STEP_M pieces, each piece's joints by IK (services/robot/ik.py,
 seeded by the last, a joint jump over ik.MAX_JUMP refused), each piece timed so the tool
 keeps to the commanded speed and no joint passes JOINT_SPEED_SHARE of its maximum velocity.
-The result is a list of rapid.Move / rapid.Grip steps (services/robot/rapid.py).
+A straight line the arm cannot follow on one branch of its kinematics (a joint would jump:
+near full stretch, where the YuMi's elbow is straight, the IK's branch flips) is planned as a
+joint move instead: from the current joints to the goal's IK solution nearest them, joints
+interpolated, every sampled tool point checked over the workspace and above the floor (a
+transit, not a line: the primitives' grasps and pulls stay straight). The result is a list of
+rapid.Move / rapid.Grip steps (services/robot/rapid.py).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from services.robot import arm_index, ik, yumi
+from services.robot import arm_index, ik, in_workspace, safety, yumi
 from services.robot.rapid import Grip, Move
 
 STEP_M = 0.02             # longest tool line between two MoveAbsJ points
@@ -17,6 +22,7 @@ MIN_DT = 0.02             # s, the shortest move of one point
 WRIST_SAMPLES = 8         # points per period of a wrist oscillation
 WRIST_JOINT = 6           # chain index of joint 6, the wrist's roll about the tool axis
 GRIP_TIME_S = 0.3         # what a gripper step is counted as (the SmartGripper's own time is not read)
+JOINT_MOVE_SAMPLES = 40   # tool points checked along a joint move
 
 
 def home_xyz(arm: int) -> np.ndarray:
@@ -49,14 +55,12 @@ class Planner:
         f = np.arange(1, n + 1)[:, None] / n
         joints = {}
         for a in goal:
-            pts = start[a] + f * (goal[a] - start[a])
-            q = ik.solve_path(a, np.vstack([start[a], pts]), self.q[a])[1:]
-            jump = np.abs(q[0] - self.q[a])
-            if jump.max() > ik.MAX_JUMP:
-                j = int(np.argmax(jump))
-                raise ik.Unreachable(f"{np.round(pts[0], 3).tolist()}: joint {yumi.arm_joints(a)[j]} would jump "
-                                     f"{jump[j]:.2f} rad (> {ik.MAX_JUMP})")
-            joints[a] = q
+            try:
+                joints[a] = self._line(a, start[a], start[a] + f * (goal[a] - start[a]))
+            except ik.Unreachable as e:
+                if wrist_amp or "jump" not in str(e):  # out of reach is out of reach; a shake's line stays one
+                    raise
+                joints[a] = self._joint_move(a, goal[a], n, e)
         dt_line = dist / n / speed
         wrist_base = {a: joints[a][:, WRIST_JOINT].copy() for a in goal}
         times = np.empty(n)
@@ -78,6 +82,36 @@ class Planner:
             self.q[a] = joints[a][-1].copy()
         self.steps.append(Move(joints, times))
         self.robot_time_s += float(times.sum())
+
+    def _line(self, a: int, start: np.ndarray, pts: np.ndarray) -> np.ndarray:
+        q = ik.solve_path(a, np.vstack([start, pts]), self.q[a])[1:]
+        jump = np.abs(q[0] - self.q[a])
+        if jump.max() > ik.MAX_JUMP:
+            j = int(np.argmax(jump))
+            raise ik.Unreachable(f"{np.round(pts[0], 3).tolist()}: joint {yumi.arm_joints(a)[j]} would jump "
+                                 f"{jump[j]:.2f} rad (> {ik.MAX_JUMP})")
+        return q
+
+    def _joint_move(self, a: int, goal: np.ndarray, n: int, why: ik.Unreachable) -> np.ndarray:
+        """(n, 7) joints (MoveAbsJ interpolates in joint space between them) from the current ones to the goal's nearest IK solution, or Unreachable
+        (with the straight line's reason too) if a sampled tool point leaves the workspace or
+        goes below the floor."""
+        q0 = self.q[a]
+        sols = []
+        for seed in [q0, *ik.seeds(a, goal)]:
+            try:
+                sols.append(ik.solve(a, goal, seed).q)
+            except ik.Unreachable:
+                pass
+        if not sols:
+            raise why
+        q1 = min(sols, key=lambda q: float(np.max(np.abs(q - q0))))
+        for s in np.linspace(0.0, 1.0, JOINT_MOVE_SAMPLES + 1)[1:]:
+            p = yumi.tool_pose(a, q0 + s * (q1 - q0))[0]
+            if not in_workspace(p) or p[2] < safety.FLOOR_Z:
+                raise ik.Unreachable(f"{why}; and a joint move there passes {np.round(p, 3).tolist()}, "
+                                     f"{'below the floor' if in_workspace(p) else 'past the workspace'}")
+        return q0 + (np.arange(1, n + 1)[:, None] / n) * (q1 - q0)  # timed by the joints' speed (move)
 
     def grasp(self, arm, point, mode: str, speed: float, approach_height: float, approach_speed: float) -> None:
         """Over the point, straight down onto it, close the jaws (`mode`)."""

@@ -142,11 +142,85 @@ def test_cage_pinch_dilation_on_the_fake(fake):
     assert "SyncMoveOn" in y.last_program and "g_MoveTo 13.0;" in y.last_program
 
 
-def test_unplanned_primitives_are_refused(fake):
+REIDEMEISTER = m.ReidemeisterMove(id="r1", left_grasp=(-0.15, 0.05, 0.01), right_grasp=(0.15, 0.05, 0.01))
+CAGE_CAGE = m.CageCageDilation(id="cc1", a=(-0.1, 0.05, 0.01), b=(0.1, 0.05, 0.01), separation_m=0.3)
+SHAKE = m.Shake(id="s1", grasp=(-0.2, 0.05, 0.01), place=(-0.15, 0.1, 0.01), cycles=2, seed=7)
+
+
+def _grips(fake):
+    return [e for e in fake.events if e["kind"] == "grip"]
+
+
+def _near(grip, xyz) -> float:
+    return float(np.linalg.norm(grip["pos"] - np.asarray(xyz)))
+
+
+def test_reidemeister_move_on_the_fake(fake):
     y = backend(fake)
-    r = y(m.ReidemeisterMove(id="r", left_grasp=(-0.2, 0.0, 0.01), right_grasp=(0.2, 0.0, 0.01)))
-    assert r.status == "error" and r.reason == "refused: ReidemeisterMove/1 is not yet planned for the YuMi backend"
-    assert not any("execution" in q for q in fake.requests)
+    r = y(REIDEMEISTER)
+    assert r.status == "ok" and r.grasped == [True, True], r.reason
+    pl = P.plan_reidemeister(REIDEMEISTER.left_grasp, REIDEMEISTER.right_grasp, REIDEMEISTER.lift_m, REIDEMEISTER.spread_m)
+    grips = _grips(fake)
+    assert [(g["arm"], g["mode"]) for g in grips] == [(0, "pinch"), (1, "pinch"), (0, "open"), (1, "open")]
+    err = [_near(grips[0], pl.left), _near(grips[1], pl.right), _near(grips[2], pl.path[-1]["left"]),
+           _near(grips[3], pl.path[-1]["right"])]
+    print("reidemeister: tool error at grasps and lay-out (mm):", [round(e * 1e3, 3) for e in err])
+    assert max(err) < 0.005
+
+
+def test_staged_reidemeister_on_the_fake_holds_between_stages(fake):
+    y = backend(fake)
+    kw = dict(left_grasp=REIDEMEISTER.left_grasp, right_grasp=REIDEMEISTER.right_grasp, n_stages=3)
+    pl = P.plan_reidemeister(kw["left_grasp"], kw["right_grasp"], REIDEMEISTER.lift_m, REIDEMEISTER.spread_m)
+    r0 = y(m.IncrementalReidemeisterStage(id="i0", stage=0, **kw))
+    assert r0.status == "ok" and r0.grasped == [True, True] and y.mode == ["pinch", "pinch"], r0.reason
+    assert np.linalg.norm(fake.tool(0) - pl.path[0]["left"]) < 0.005  # risen, still holding
+    r1 = y(m.IncrementalReidemeisterStage(id="i1", stage=1, **kw))
+    assert r1.status == "ok" and y.mode == ["pinch", "pinch"], r1.reason
+    mid = P.stage_waypoint(pl, 1, 3)
+    assert max(np.linalg.norm(fake.tool(a) - mid[k]) for a, k in ((0, "left"), (1, "right"))) < 0.005
+    r2 = y(m.IncrementalReidemeisterStage(id="i2", stage=2, **kw))
+    assert r2.status == "ok" and y.mode == ["open", "open"], r2.reason
+    grips = _grips(fake)
+    assert [g["mode"] for g in grips] == ["pinch", "pinch", "open", "open"]
+    assert max(_near(grips[2], pl.path[2]["left"]), _near(grips[3], pl.path[2]["right"])) < 0.005
+    bad = y(m.IncrementalReidemeisterStage(id="i9", stage=3, **kw))
+    assert bad.reason == "refused: stage 3 of 3: need 2 <= n_stages <= 10 and 0 <= stage < n_stages"
+
+
+def test_cage_cage_dilation_on_the_fake(fake):
+    y = backend(fake)
+    r = y(CAGE_CAGE)
+    assert r.status == "ok", r.reason
+    pl = P.plan_cage_cage(CAGE_CAGE.a, CAGE_CAGE.b, CAGE_CAGE.separation_m, CAGE_CAGE.lift_m)
+    grips = _grips(fake)
+    arm = {"left": 0, "right": 1}
+    assert [(g["arm"], g["mode"]) for g in grips[:2]] == [(arm[pl.arm_a], "cage"), (arm[pl.arm_b], "cage")]
+    err = [_near(grips[0], pl.a), _near(grips[1], pl.b)]
+    err += [_near(g, pl.lay[pl.arm_a if g["arm"] == arm[pl.arm_a] else pl.arm_b]) for g in grips[2:]]
+    print("cage-cage: tool error at cages and lay-down (mm):", [round(e * 1e3, 3) for e in err])
+    assert max(err) < 0.005
+
+
+def test_shake_on_the_fake_strokes_at_its_speed(fake):
+    y = backend(fake)
+    r = y(SHAKE)
+    assert r.status == "ok" and r.grasped == [True], r.reason
+    pl = P.plan_shake(SHAKE.grasp, SHAKE.place, SHAKE.lift_m, SHAKE.amplitude_m, SHAKE.frequency_hz, SHAKE.cycles,
+                      SHAKE.seed, SHAKE.arm)
+    grips = _grips(fake)
+    assert [g["mode"] for g in grips] == ["pinch", "open"]
+    err = [_near(grips[0], pl.grasp), _near(grips[1], pl.path[-1])]
+    print("shake: tool error at grasp and release (mm):", [round(e * 1e3, 3) for e in err])
+    assert max(err) < 0.005
+    assert y.last_program.count("MoveAbsJ") > 3 * SHAKE.cycles  # each stroke its own moves
+
+
+def test_physical_trace_is_refused_with_its_reason(fake):
+    y = backend(fake)
+    r = y(m.PhysicalTrace(id="t", hold=(-0.2, 0.05, 0.01), cage=(0.0, 0.05, 0.01)))
+    assert r.status == "error" and r.reason.startswith("refused: PhysicalTrace is not planned for the YuMi backend: ")
+    assert "sensor" in r.reason and not any("execution" in q for q in fake.requests)
 
 
 def test_reset_homes_and_waits_for_the_operator(fake):
@@ -254,3 +328,45 @@ def test_real_controller_answers():
         q = ctl.joints(a)
         assert q.shape == (7,) and np.isfinite(q).all()
         assert ik.home(a).shape == (7,)
+
+
+# --- the service process on the bus, the fake as its controller -------------------------------------
+def test_the_yumi_motion_service_on_the_bus_obeys_sgtm_stop(router):
+    """`python -m services.motion --backend yumi` as its own process on a real bus: a primitive
+    runs on the fake, and `sgtm stop` mid-motion reaches the controller as an RWS stop (the
+    time from the stop's publish to that request is what bench/estop.py --backend yumi measures)."""
+    from services.bus import Bus
+    from sgtm.stop import stop as sgtm_stop
+    from tests.conftest import PY, spawn, wait_services
+    from tests.conftest import stop as stop_process
+
+    fake = FakeController(time_scale=1.0)  # moves take their \\T in wall time: there is a motion to stop
+    p = spawn([PY, "-m", "services.motion", "--backend", "yumi", "--controller", fake.url, "--confirm-reset", "auto",
+               "--bus", router, "--cell", "yumi-bus"])
+    try:
+        with Bus(router, cell="yumi-bus", name="test") as bus:
+            wait_services(bus, ["motion"], [p], timeout=120)
+            robots = []
+            bus.subscribe_typed("motion", "robot", robots.append)
+            r = bus.call("motion", m.ResetWorld(id="", tier=1, seed=1_000_000), timeout=60)
+            assert r.status == "ok" and r.epoch, r.reason
+            done = []
+            t = threading.Thread(target=lambda: done.append(bus.call("motion", m.Exposure(
+                id="", grasp=EXPOSURE.grasp, target=EXPOSURE.target, epoch=r.epoch), timeout=60)))
+            t.start()
+            time.sleep(1.0)
+            h = sgtm_stop(bus, reason="test", wait_s=5.0)
+            t.join(30)
+            assert h is not None and h.halted and h.backend == "yumi", h
+            assert done and done[0].status == "error" and done[0].reason.startswith("halted:"), done
+            assert fake.stop_ns, fake.requests
+            print(f"stop publish -> RWS stop request: {(fake.stop_ns[0] - h.stop_stamp_ns) / 1e6:.1f} ms")
+            assert 0 < fake.stop_ns[0] - h.stop_stamp_ns < 1e9
+            assert robots and robots[-1].joints_valid == (True, True)
+            held = bus.call("motion", m.Exposure(id="", grasp=EXPOSURE.grasp, target=EXPOSURE.target, epoch=r.epoch),
+                            timeout=30)
+            assert held.reason.startswith("halted: emergency stop in force")
+            sgtm_stop(bus, release=True)
+    finally:
+        stop_process(p)
+        fake.close()
