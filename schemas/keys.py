@@ -38,6 +38,8 @@ TOPICS: dict[str, dict[str, Any]] = {
         "truth": m.GroundTruth,  # evaluation only
         "stop": m.EmergencyStop,  # `sgtm stop`: every backend halts
         "stopped": m.MotionHalted,
+        "reset_pending": m.ResetPending,  # a real cell's reset waits for an operator (`sgtm run` prompts)
+        "reset_confirm": m.ResetConfirmed,
     },
     "orchestrator": {
         "req": Union[m.RunRollout, m.Ping],
@@ -62,8 +64,9 @@ _PERCEPTION = ("sensing", "detection", "tracing", "cagepinch")
 # bus refuses a service's publication on a key not listed here for it (services.bus), the docs'
 # picture is drawn from it (docs/architecture.md), and a test checks both against each other.
 GRAPH: dict[str, Node] = {
-    "motion": Node(publishes=("motion/rep", "motion/state", "motion/robot", "motion/truth", "motion/stopped"),
-                   subscribes=("motion/req", "motion/stop")),
+    "motion": Node(publishes=("motion/rep", "motion/state", "motion/robot", "motion/truth", "motion/stopped",
+                              "motion/reset_pending"),
+                   subscribes=("motion/req", "motion/stop", "motion/reset_confirm")),
     "sensing": Node(publishes=("sensing/rep",), subscribes=("sensing/req", "motion/state")),
     # perception services keep the frames sensing replies, to resolve requests' FrameRefs
     **{s: Node(publishes=(f"{s}/rep",), subscribes=(f"{s}/req", "sensing/rep")) for s in ("detection", "tracing", "cagepinch")},
@@ -73,7 +76,8 @@ GRAPH: dict[str, Node] = {
         subscribes=("orchestrator/req", "motion/rep", "motion/truth", *(f"{s}/rep" for s in _PERCEPTION))),
     "recorder": Node(publishes=(), subscribes=("**",)),
     # `sgtm run` and `sgtm bench`: clients of a cell, not services
-    "client": Node(publishes=("orchestrator/req",), subscribes=("orchestrator/rep", "orchestrator/status")),
+    "client": Node(publishes=("orchestrator/req", "motion/reset_confirm"),
+                   subscribes=("orchestrator/rep", "orchestrator/status", "motion/reset_pending")),
     # `sgtm stop`: the emergency stop, from anywhere on the bus
     "stop": Node(publishes=("motion/stop",), subscribes=("motion/stopped",)),
 }

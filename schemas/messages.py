@@ -347,6 +347,25 @@ class MotionHalted(Message, kw_only=True, tag="MotionHalted/1"):
     detail: str = ""
 
 
+class ResetPending(Message, kw_only=True, tag="ResetPending/1"):
+    """A real cell's reset waits for an operator (`--confirm-reset bus`): the arms are home,
+    the cable is to be laid out for (tier, seed); repeated every few seconds until answered.
+    `sgtm run` prompts for it on its terminal and answers with a ResetConfirmed."""
+
+    id: str  # the ResetWorld's id
+    tier: int
+    seed: int
+    timeout_s: float  # how long the motion service waits before it fails the reset
+
+
+class ResetConfirmed(Message, kw_only=True, tag="ResetConfirmed/1"):
+    """An operator's answer to a ResetPending: the cable is laid out (or not: `confirmed` False)."""
+
+    id: str  # the ResetWorld's id
+    confirmed: bool = True
+    sender: str = ""
+
+
 class ResetWorld(MotionCommand, kw_only=True, tag="ResetWorld/1"):
     """Reset the (simulated) world to the initial state of (tier, seed)."""
 
@@ -549,6 +568,8 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     ResetWorld,
     EmergencyStop,
     MotionHalted,
+    ResetPending,
+    ResetConfirmed,
     PrimitiveResult,
     SimState,
     RobotState,

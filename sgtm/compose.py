@@ -12,6 +12,7 @@ from typing import Any, Mapping
 import yaml
 
 RESTART_POLICIES = ("no", "always", "unless-stopped", "on-failure")
+DEFAULT_PROFILES = ("sim",)  # `sgtm up` without --profile: the simulated cell
 
 
 class ComposeError(ValueError):
@@ -27,6 +28,7 @@ class Entry:
     restart: str = "no"
     max_restarts: int | None = None  # on-failure:N
     labels: dict[str, str] = field(default_factory=dict)
+    profiles: list[str] = field(default_factory=list)  # none: every profile's
 
     @property
     def is_router(self) -> bool:
@@ -158,6 +160,7 @@ def load(path: str | Path, env: Mapping[str, str]) -> list[Entry]:
             restart=policy,
             max_restarts=int(n) if n else None,
             labels=_as_dict(spec.get("labels"), f"{name}.labels"),
+            profiles=[str(x) for x in spec.get("profiles") or []],
         ))
     names = {e.name for e in entries}
     for e in entries:
@@ -165,6 +168,30 @@ def load(path: str | Path, env: Mapping[str, str]) -> list[Entry]:
             if d not in names:
                 raise ComposeError(f"{path}: service {e.name!r} depends on unknown service {d!r}")
     return entries
+
+
+def select(entries: list[Entry], profiles=None) -> list[Entry]:
+    """The entries of the active `profiles` (None: DEFAULT_PROFILES, which a file need not
+    have), as docker compose chooses them: those without `profiles` always, the others when one
+    of theirs is active; a dependency on an entry left out is dropped (compose.yaml declares
+    such ones `required: false`). A profile asked for that no entry has is an error."""
+    active = set(profiles or DEFAULT_PROFILES)
+    known = {e.name for e in entries}
+    for p in active if profiles else ():
+        if not any(p in e.profiles for e in entries):
+            have = sorted({q for e in entries for q in e.profiles})
+            raise ComposeError(f"no service has profile {p!r} (profiles: {', '.join(have) or 'none'})")
+    out = [e for e in entries if not e.profiles or active & set(e.profiles)]
+    kept = {e.name for e in out}
+    for e in out:
+        e.depends_on = [d for d in e.depends_on if d in kept or d not in known]
+    names: dict[str, str] = {}
+    for e in out:  # two entries answering for one service (motion and motion-yumi) in one cell: a mistake
+        if e.liveliness in names:
+            raise ComposeError(f"services {names[e.liveliness]!r} and {e.name!r} are both {e.liveliness!r} in "
+                               f"profiles {', '.join(sorted(active))}")
+        names[e.liveliness] = e.name
+    return out
 
 
 def start_order(entries: list[Entry]) -> list[Entry]:

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
 
-from sgtm.compose import ComposeError, Entry, compose_env, load, start_order
+from sgtm.compose import DEFAULT_PROFILES, ComposeError, Entry, compose_env, load, select, start_order
 
 COLORS = ["36", "33", "35", "32", "34", "31", "96", "93", "95", "92"]
 # the top-level compose.yaml, shipped in the package (tests/sgtm/test_compose.py fails when it differs)
@@ -61,12 +61,13 @@ class Child:
 
 class Launcher:
     def __init__(self, compose_file: str | Path, env: dict[str, str], out: IO[str] = sys.stdout,
-                 cwd: str | Path | None = None, with_router: bool = True):
+                 cwd: str | Path | None = None, with_router: bool = True, profiles=None):
         self.compose_file = Path(compose_file)
         self.env = env
         project = Path(cwd) if cwd else project_dir(self.compose_file)
+        entries = select(load(self.compose_file, compose_env(project, env)), profiles)
         # without the router: another stack's router (or the benchmark's) carries this cell
-        self.entries = [e for e in start_order(load(self.compose_file, compose_env(project, env))) if with_router or not e.is_router]
+        self.entries = [e for e in start_order(entries) if with_router or not e.is_router]
         width = max(len(e.name) for e in self.entries)
         self.width = width
         self.children = [Child(e, COLORS[i % len(COLORS)]) for i, e in enumerate(self.entries)]
@@ -232,6 +233,9 @@ def add_parser(sub) -> None:
     pu.add_argument("--join", default=None, metavar="ENDPOINT",
                     help="join the router at ENDPOINT (tcp/HOST:PORT) instead of starting one: a cell on another host (docs/hosts.md)")
     pu.add_argument("--wait", type=float, default=60.0, help="seconds to wait for each service's liveliness")
+    pu.add_argument("--profile", action="append", default=None, metavar="NAME",
+                    help="compose profile: sim (default: the simulated robot and camera) or real (the YuMi and the "
+                         "PhoXi: docs/real_cell.md); repeatable (default: $SGTM_PROFILE, else sim)")
     pu.add_argument("--tls", default=None, metavar="DIR",
                     help="run the cell on mutual TLS with access control, certificates from `sgtm certs --out DIR` "
                          "(default: $SGTM_TLS; none: plain TCP)")
@@ -271,7 +275,9 @@ def run(args) -> int:
         env = cell_variables(compose, args.join or args.bus, args.cell, args.record, args.tls)
         if args.join:  # another host's router carries this cell: its name must be free there
             check_free(env["SGTM_BUS"], env["SGTM_CELL"], env.get("SGTM_TLS"))
-        launcher = Launcher(compose, env, with_router=not args.join)
+        asked = args.profile or [p for p in os.environ.get("SGTM_PROFILE", "").split(",") if p]
+        launcher = Launcher(compose, env, with_router=not args.join, profiles=asked)
+        profiles = asked or list(DEFAULT_PROFILES)
     except ComposeError as e:
         print(f"sgtm up: {e}", file=sys.stderr)
         return 2
@@ -281,6 +287,7 @@ def run(args) -> int:
     launcher.install_signal_handlers()
     launcher.say("sgtm up", f"compose {launcher.compose_file}, bus {env['SGTM_BUS']}"
                             f"{' (joined: no router of its own)' if args.join else ''}, cell {env['SGTM_CELL']}, "
+                            f"profile {','.join(profiles)}, "
                             f"recording to {env['SGTM_RECORD']}"
                             + (f", mutual TLS with the certificates of {env['SGTM_TLS']}" if "SGTM_TLS" in env else ""))
     return launcher.up(ready_timeout=args.wait)

@@ -66,6 +66,35 @@ class Progress:
         self.bar.close()
 
 
+class ResetPrompt:
+    """A real cell's reset waits for its operator (services/motion/yumi_backend.py BusConfirm):
+    each ResetPending on `motion/reset_pending` is asked once on this terminal, and the Enter
+    answered as a ResetConfirmed (`n` then Enter declines it: the rollout fails its reset)."""
+
+    def __init__(self, bus, stdin=None, out=None):
+        self.bus, self.stdin, self.out = bus, stdin or sys.stdin, out or sys.stderr
+        self.asked: set[str] = set()
+        self.sub = bus.subscribe_typed("motion", "reset_pending", self._on_pending)
+
+    def _on_pending(self, p: m.ResetPending) -> None:
+        if p.id in self.asked:  # repeated until answered: asked once
+            return
+        self.asked.add(p.id)
+        import threading
+
+        threading.Thread(target=self._ask, args=(p,), daemon=True, name="reset-prompt").start()
+
+    def _ask(self, p: m.ResetPending) -> None:
+        print(f"\nsgtm run: the arms are home. Lay the cable out for tier {p.tier}, seed {p.seed}, then press Enter "
+              f"(n, Enter: decline; the reset fails in {p.timeout_s:.0f} s unanswered)", file=self.out, flush=True)
+        line = self.stdin.readline()
+        if not line:  # no terminal (standard input closed): leave it to the timeout, or another client
+            print("sgtm run: no terminal to confirm the reset on (standard input is closed)", file=self.out, flush=True)
+            return
+        ok = line.strip().lower() not in ("n", "no")
+        self.bus.publish("motion", "reset_confirm", m.ResetConfirmed(id=p.id, confirmed=ok, sender=self.bus.name))
+
+
 REJOIN_S = 30.0  # how long a lost orchestrator may take to be seen again before the rollout counts as lost
 
 
@@ -174,6 +203,7 @@ def run(args) -> int:
             bus.wait_for(list(NEEDED), timeout=args.wait)
             progress = Progress(args.time_limit, req.id)
             bus.subscribe_typed("orchestrator", "status", progress)
+            ResetPrompt(bus)  # a real cell's reset asks its operator here
             try:
                 report = rollout(bus, req, on_rejoin=lambda: print(
                     "sgtm run: the bus was lost for a moment; the orchestrator still runs this rollout", file=sys.stderr))

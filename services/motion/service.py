@@ -177,18 +177,20 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", default="http://192.168.125.1",
                    help="yumi: the controller's RWS address (SGTM_RWS_USER / SGTM_RWS_PASSWORD: its login)")
     p.add_argument("--rws-timeout", type=float, default=2.0, help="yumi: seconds an RWS call may take (then retried)")
-    p.add_argument("--confirm-reset", choices=["stdin", "auto"], default="stdin",
-                   help="yumi: after a ResetWorld's homing, wait for an operator's Enter (stdin) or not (auto: fakes, tests)")
+    p.add_argument("--confirm-reset", choices=["stdin", "bus", "auto"], default="stdin",
+                   help="yumi: after a ResetWorld's homing, wait for an operator's Enter on this terminal (stdin), "
+                        "or for `sgtm run`'s prompt to be answered (bus), or not (auto: fakes, tests)")
 
 
 def make_handler(args, bus: Bus):
     if args.backend == "yumi":
-        from services.motion.yumi_backend import YumiMotion, auto_confirm, stdin_confirm
+        from services.motion.yumi_backend import BusConfirm, YumiMotion, auto_confirm, stdin_confirm
         from services.robot.rws import Controller
 
         user, password = os.environ.get("SGTM_RWS_USER"), os.environ.get("SGTM_RWS_PASSWORD")
         ctl, stopper = (Controller(args.controller, user, password, timeout_s=args.rws_timeout) for _ in range(2))
-        motion = YumiMotion(bus, ctl, stopper, auto_confirm if args.confirm_reset == "auto" else stdin_confirm)
+        confirm = {"auto": auto_confirm, "stdin": stdin_confirm}.get(args.confirm_reset) or BusConfirm(bus)
+        motion = YumiMotion(bus, ctl, stopper, confirm)
         bus.subscribe_typed("motion", "stop", motion.on_stop)
         return motion
     motion = SimMotion(bus, args.tier, args.seed, publish_truth=not args.no_truth)

@@ -17,7 +17,9 @@ was sent; every wait is bounded.
 
 ResetWorld on the real cell: both arms home with open grippers, then an operator confirms the
 cable is laid out (`--confirm-reset stdin`: the prompt in the service's log, answered on its
-standard input; `auto`: confirmed at once, for the fake controller and tests). The tier and
+standard input; `bus`: a ResetPending on `motion/reset_pending`, answered by `sgtm run`'s
+prompt (what `sgtm up --profile real` uses: the services it starts have no terminal); `auto`:
+confirmed at once, for the fake controller and tests). The tier and
 seed only label the rollout: the cell's cable is what the operator laid.
 
 Planned here: every primitive but PhysicalTrace (Exposure, CagePinchDilation and its partial
@@ -68,6 +70,38 @@ def stdin_confirm(cmd: m.ResetWorld, timeout_s: float = 600.0) -> bool:
         got.set()
     threading.Thread(target=read, daemon=True).start()
     return got.wait(timeout_s)
+
+
+class BusConfirm:
+    """`--confirm-reset bus`: the reset's ResetPending on `motion/reset_pending`, repeated every
+    `every_s` (a client that joins late still sees it), until a ResetConfirmed with its id comes
+    on `motion/reset_confirm` (`sgtm run` prompts its operator) or `timeout_s` passes."""
+
+    def __init__(self, bus, timeout_s: float = 600.0, every_s: float = 5.0):
+        self.bus, self.timeout_s, self.every_s = bus, timeout_s, every_s
+        self.cv = threading.Condition()
+        self.answers: dict[str, bool] = {}
+        bus.subscribe_typed("motion", "reset_confirm", self._on_answer)
+
+    def _on_answer(self, a: m.ResetConfirmed) -> None:
+        with self.cv:
+            self.answers[a.id] = a.confirmed
+            self.cv.notify_all()
+        log.info("reset %s %s by %s", a.id, "confirmed" if a.confirmed else "declined", a.sender or "?")
+
+    def __call__(self, cmd: m.ResetWorld) -> bool:
+        log.warning("RESET %s (tier %d, seed %d): waiting for an operator to lay the cable out and confirm "
+                    "(`sgtm run` prompts for it)", cmd.id, cmd.tier, cmd.seed)
+        deadline = time.monotonic() + self.timeout_s
+        with self.cv:
+            while cmd.id not in self.answers:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.bus.publish("motion", "reset_pending", m.ResetPending(id=cmd.id, tier=cmd.tier, seed=cmd.seed,
+                                                                           timeout_s=self.timeout_s))
+                self.cv.wait(min(self.every_s, left))
+            return self.answers.pop(cmd.id)
 
 
 class YumiMotion:

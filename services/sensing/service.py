@@ -155,6 +155,7 @@ def make_handler(args, bus: Bus):
             raise SystemExit("--source files needs --dir FOLDER")
         return FileSensing(args.dir, args.calibration)
     if args.source in ("phoxi", "realsense"):
+        args.serial, args.cti = args.serial or None, args.cti or None  # empty (compose's unset variable): the default
         if not args.calibration:
             raise SystemExit(f"--source {args.source} needs --calibration FILE (world_from_camera)")
         if args.source == "realsense":

@@ -13,6 +13,9 @@
 # A copy ships in the package (sgtm/data/compose.yaml): copy this file there after editing it.
 # Labels: sgtm.role=router marks the router (the first entry); sgtm.service names the
 # liveliness token to wait for when it differs from the entry name.
+# Profiles: `sim` (the simulated robot and camera, what `sgtm up` starts by default) and `real`
+# (`sgtm up --profile real`); the entries without a profile run in both. Under docker compose
+# name one: `docker compose --profile sim up`.
 name: sgtm
 
 x-sgtm: &sgtm
@@ -44,6 +47,7 @@ services:
 
   motion:
     <<: *sgtm
+    profiles: [sim]
     # the simulated robot: owns the MuJoCo world, publishes its state and ground truth
     command: ["python", "-m", "services.motion", "--backend", "mujoco"]
     depends_on: [bus, recorder]
@@ -51,10 +55,43 @@ services:
 
   sensing:
     <<: *sgtm
+    profiles: [sim]
     # the simulated overhead RGB-D camera: renders the motion service's world state
     command: ["python", "-m", "services.sensing", "--source", "mujoco"]
     depends_on: [bus, recorder]
     restart: on-failure
+
+  # --- profile real (`sgtm up --profile real`, docs/real_cell.md): the YuMi and the camera
+  # in place of the two above, the same perception and orchestrator. Variables: SGTM_RWS_URL
+  # (the controller, default http://192.168.125.1), SGTM_RWS_USER / SGTM_RWS_PASSWORD (its
+  # login), SGTM_CAMERA (phoxi or realsense), SGTM_CAMERA_SERIAL, SGTM_GENTL_CTI (the PhoXi's
+  # GenTL producer; empty: those in GENICAM_GENTL64_PATH), SGTM_CALIBRATION (what `sgtm
+  # calibrate camera` wrote). A reset waits for the operator: `sgtm run` prompts for it.
+  motion-yumi:
+    <<: *sgtm
+    profiles: [real]
+    command: ["python", "-m", "services.motion", "--backend", "yumi", "--controller", "${SGTM_RWS_URL:-http://192.168.125.1}",
+              "--confirm-reset", "bus"]
+    environment:
+      SGTM_BUS: ${SGTM_BUS:-tcp/127.0.0.1:7447}
+      SGTM_CELL: ${SGTM_CELL:-default}
+      SGTM_TLS: ${SGTM_TLS:-}
+      SGTM_RWS_USER: ${SGTM_RWS_USER:-}
+      SGTM_RWS_PASSWORD: ${SGTM_RWS_PASSWORD:-}
+    depends_on: [bus, recorder]
+    restart: on-failure
+    labels:
+      sgtm.service: motion
+
+  sensing-camera:
+    <<: *sgtm
+    profiles: [real]
+    command: ["python", "-m", "services.sensing", "--source", "${SGTM_CAMERA:-phoxi}", "--serial", "${SGTM_CAMERA_SERIAL:-}",
+              "--cti", "${SGTM_GENTL_CTI:-}", "--calibration", "${SGTM_CALIBRATION:-calibration.json}"]
+    depends_on: [bus, recorder]
+    restart: on-failure
+    labels:
+      sgtm.service: sensing
 
   tracing:
     <<: *sgtm
@@ -81,7 +118,14 @@ services:
     <<: *sgtm
     # the SGTM 2.0 policy: answers RunRollout requests (`sgtm run`, `sgtm bench`)
     command: ["python", "-m", "orchestrator"]
-    depends_on: [motion, sensing, tracing, detection, cagepinch]
+    depends_on:  # motion and sensing of the profile in use (sim or real)
+      motion: {condition: service_started, required: false}
+      sensing: {condition: service_started, required: false}
+      motion-yumi: {condition: service_started, required: false}
+      sensing-camera: {condition: service_started, required: false}
+      tracing: {condition: service_started}
+      detection: {condition: service_started}
+      cagepinch: {condition: service_started}
     restart: on-failure
 
 volumes:

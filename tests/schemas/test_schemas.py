@@ -51,6 +51,8 @@ EXAMPLES = [
                       slide=s.SlideOutcome(length_m=0.8, stopped=True, reached_end=False, point=(0.13, 0.0, 0.04))),
     s.ResetWorld(id="a:10", tier=2, seed=1_000_001),
     s.EmergencyStop(stamp_ns=5, reason="operator", sender="stop"),
+    s.ResetPending(id="o:3", tier=1, seed=1_000_000, timeout_s=600.0),
+    s.ResetConfirmed(id="o:3", confirmed=True, sender="client"),
     s.MotionHalted(stop_stamp_ns=5, halted_ns=9, halted=True, during_motion=True, backend="mujoco"),
     s.PrimitiveResult(id="a:10", primitive="ResetWorld/1", status="ok", robot_time_s=0.0),
     s.SimState(seq=1, sim_time_s=2.5, tier=1, seed=3, cable=s.Array.of(np.zeros((141, 3))),

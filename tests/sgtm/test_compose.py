@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from sgtm.compose import ComposeError, interpolate, load, start_order
+from sgtm.compose import ComposeError, interpolate, load, select, start_order
 from sgtm.launcher import resolve_command
 from tests.conftest import REPO as REPO_ROOT
 
@@ -42,6 +42,28 @@ def test_project_compose_file():
     assert rec.depends_on == ["bus"] and rec.restart == "on-failure"
     order = [e.name for e in start_order(entries)]
     assert order[0] == "bus" and order[-1] == "orchestrator"  # the policy once all it calls are up
+
+
+def test_profiles_choose_the_simulated_or_the_real_cell():
+    """`sgtm up` (profile sim) starts the simulated robot and camera; `--profile real` the YuMi
+    and the camera in their place, answering as the same services, the rest unchanged."""
+    env = {"SGTM_RWS_URL": "http://10.0.0.5", "SGTM_CALIBRATION": "/cal.json", "SGTM_CAMERA_SERIAL": "PhoXi-1"}
+    sim = start_order(select(load(REPO_ROOT / "compose.yaml", env)))
+    real = start_order(select(load(REPO_ROOT / "compose.yaml", env), ["real"]))
+    assert [e.name for e in sim] == ["bus", "recorder", "motion", "sensing", "tracing", "detection", "cagepinch", "orchestrator"]
+    assert [e.liveliness for e in real] == [e.liveliness for e in sim]
+    by = {e.liveliness: e for e in real}
+    assert by["motion"].name == "motion-yumi" and by["motion"].command[3:] == [
+        "--backend", "yumi", "--controller", "http://10.0.0.5", "--confirm-reset", "bus"]
+    assert by["sensing"].command[3:] == ["--source", "phoxi", "--serial", "PhoXi-1", "--cti", "", "--calibration", "/cal.json"]
+    assert "SGTM_RWS_PASSWORD" in by["motion"].environment
+    assert by["orchestrator"].depends_on == ["motion-yumi", "sensing-camera", "tracing", "detection", "cagepinch"]
+    assert [e.name for e in sim if e.name not in ("motion", "sensing")] == \
+        [e.name for e in real if e.name not in ("motion-yumi", "sensing-camera")]
+    with pytest.raises(ComposeError, match="no service has profile 'rael' \\(profiles: real, sim\\)"):
+        select(load(REPO_ROOT / "compose.yaml", {}), ["rael"])
+    with pytest.raises(ComposeError, match="services 'motion' and 'motion-yumi' are both 'motion'"):
+        select(load(REPO_ROOT / "compose.yaml", {}), ["sim", "real"])
 
 
 def test_order_policies_and_errors(tmp_path):

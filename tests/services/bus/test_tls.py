@@ -58,17 +58,18 @@ def test_certs_name_each_identity_and_keep_keys_private(certs):
 def test_acl_table_is_the_issues():
     assert set(IDENTITIES["orchestrator"]) >= {"motion/req", "sensing/req", "detection/req", "orchestrator/decision",
                                                "orchestrator/status"}
-    assert IDENTITIES["motion"] == ("motion/rep", "motion/state", "motion/robot", "motion/truth", "motion/stopped")
+    assert IDENTITIES["motion"] == ("motion/rep", "motion/state", "motion/robot", "motion/truth", "motion/stopped",
+                                    "motion/reset_pending")
     assert IDENTITIES["sensing"] == ("sensing/rep",)
     assert IDENTITIES["recorder"] == ()
-    assert set(IDENTITIES["client"]) == {"orchestrator/req", "motion/stop"}
+    assert set(IDENTITIES["client"]) == {"orchestrator/req", "motion/stop", "motion/reset_confirm"}  # + a reset's answer
     assert not {"motion/req", "motion/stop", "orchestrator/req"} & set(IDENTITIES["replay"])
     assert "sensing/rep" in IDENTITIES["replay"] and "motion/state" in IDENTITIES["replay"]
     assert identity_of("stop") == identity_of("launcher") == "client"
     acl = access_control()
     assert acl["default_permission"] == "deny"
     puts = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["messages"] == ["put"] and r["flows"] == ["ingress"]}
-    assert puts["client-put"] == ["sgtm/*/orchestrator/req", "sgtm/*/motion/stop"]
+    assert puts["client-put"] == ["sgtm/*/orchestrator/req", "sgtm/*/motion/reset_confirm", "sgtm/*/motion/stop"]
     assert "recorder-put" not in puts
 
 

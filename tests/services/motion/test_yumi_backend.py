@@ -331,25 +331,45 @@ def test_real_controller_answers():
 
 
 # --- the service process on the bus, the fake as its controller -------------------------------------
-def test_the_yumi_motion_service_on_the_bus_obeys_sgtm_stop(router):
-    """`python -m services.motion --backend yumi` as its own process on a real bus: a primitive
-    runs on the fake, and `sgtm stop` mid-motion reaches the controller as an RWS stop (the
-    time from the stop's publish to that request is what bench/estop.py --backend yumi measures)."""
+class _Lines:
+    """A terminal's standard input: the lines given, one per readline."""
+
+    def __init__(self, *lines: str):
+        self.lines = list(lines)
+
+    def readline(self) -> str:
+        return self.lines.pop(0) if self.lines else ""
+
+
+def test_the_yumi_motion_service_on_the_bus_asks_its_operator_and_obeys_sgtm_stop(router):
+    """`python -m services.motion --backend yumi --confirm-reset bus` (as `sgtm up --profile
+    real` runs it) as its own process on a real bus: a reset waits for the operator's answer to
+    `sgtm run`'s prompt (declined: the reset fails; Enter: it is done), a primitive runs on the
+    fake, and `sgtm stop` mid-motion reaches the controller as an RWS stop (the time from the
+    stop's publish to that request is what bench/estop.py --backend yumi measures)."""
+    import io
+
     from services.bus import Bus
+    from sgtm.run import ResetPrompt
     from sgtm.stop import stop as sgtm_stop
     from tests.conftest import PY, spawn, wait_services
     from tests.conftest import stop as stop_process
 
     fake = FakeController(time_scale=1.0)  # moves take their \\T in wall time: there is a motion to stop
-    p = spawn([PY, "-m", "services.motion", "--backend", "yumi", "--controller", fake.url, "--confirm-reset", "auto",
+    p = spawn([PY, "-m", "services.motion", "--backend", "yumi", "--controller", fake.url, "--confirm-reset", "bus",
                "--bus", router, "--cell", "yumi-bus"])
     try:
-        with Bus(router, cell="yumi-bus", name="test") as bus:
+        with Bus(router, cell="yumi-bus", name="test") as bus, Bus(router, cell="yumi-bus", name="client") as client:
             wait_services(bus, ["motion"], [p], timeout=120)
             robots = []
             bus.subscribe_typed("motion", "robot", robots.append)
+            said = io.StringIO()
+            ResetPrompt(client, stdin=_Lines("n\n", "\n"), out=said)  # `sgtm run`'s, on its own bus
+            r = bus.call("motion", m.ResetWorld(id="", tier=2, seed=1_000_007), timeout=60)
+            assert r.status == "error" and r.reason == "failed: no operator confirmed the cable is laid out", r.reason
             r = bus.call("motion", m.ResetWorld(id="", tier=1, seed=1_000_000), timeout=60)
             assert r.status == "ok" and r.epoch, r.reason
+            assert said.getvalue().count("Lay the cable out") == 2 and "tier 2, seed 1000007" in said.getvalue()
             done = []
             t = threading.Thread(target=lambda: done.append(bus.call("motion", m.Exposure(
                 id="", grasp=EXPOSURE.grasp, target=EXPOSURE.target, epoch=r.epoch), timeout=60)))
