@@ -26,7 +26,7 @@ from urllib.parse import parse_qs, urlparse
 
 import numpy as np
 
-from services.robot import ik, units, yumi
+from services.robot import units, yumi, yumi_plan
 
 TASKS = ("T_ROB_L", "T_ROB_R")
 MECH = ("ROB_L", "ROB_R")
@@ -84,8 +84,8 @@ def _segments(ops):
 
 
 class FakeController:
-    def __init__(self, time_scale: float = 0.0):
-        self.q = [ik.home(0).copy(), ik.home(1).copy()]
+    def __init__(self, time_scale: float = 0.0, port: int = 0):
+        self.q = [yumi_plan.home_q(0).copy(), yumi_plan.home_q(1).copy()]  # the arms at home
         self.gripper = ["open", "open"]
         self.ctrlstate = "motoron"
         self.execstate = "stopped"
@@ -145,7 +145,7 @@ class FakeController:
             def do_PUT(self):
                 self._handle("PUT")
 
-        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.server = ThreadingHTTPServer(("127.0.0.1", port), Handler)
         self.server.daemon_threads = True
         self.url = f"http://127.0.0.1:{self.server.server_address[1]}"
         threading.Thread(target=self.server.serve_forever, kwargs={"poll_interval": 0.05}, daemon=True).start()
@@ -242,8 +242,7 @@ class FakeController:
                 for arm, ops in enumerate(per_arm):
                     for op in ops:
                         if op[0] == "grip":
-                            self.gripper[arm] = op[1]
-                            self.events.append({"kind": "grip", "arm": arm, "mode": op[1], "pos": self.tool(arm)})
+                            self._grip(arm, op[1])
                         else:
                             if not self._move({arm: op}):
                                 return
@@ -251,7 +250,15 @@ class FakeController:
                             if self._cut(moves):
                                 return
         finally:
+            self._program_ended()
             self.execstate = "stopped"
+
+    def _grip(self, arm: int, mode: str) -> None:
+        self.gripper[arm] = mode
+        self.events.append({"kind": "grip", "arm": arm, "mode": mode, "pos": self.tool(arm)})
+
+    def _program_ended(self) -> None:
+        """Before the execution state reads stopped (tests/fake_cell.py publishes its world here)."""
 
     def _cut(self, moves: int) -> bool:
         if self.cut_after_moves is not None and moves >= self.cut_after_moves:

@@ -6,10 +6,13 @@ A straight line the arm cannot follow on one branch of its kinematics (a joint w
 near full stretch, where the YuMi's elbow is straight, the IK's branch flips) is planned as a
 joint move instead: from the current joints to the goal's IK solution nearest them, joints
 interpolated, every sampled tool point checked over the workspace and above the floor (a
-transit, not a line: the primitives' grasps and pulls stay straight). The result is a list of
-rapid.Move / rapid.Grip steps (services/robot/rapid.py).
+transit, not a line: the primitives' grasps and pulls stay straight). Home is the tool at the
+simulation's HAND_HOME (over the table's near edge, where the camera sees the grippers in its
+bottom rows), reached by a straight retreat up and a line there. The result is a list of rapid.Move / rapid.Grip steps (services/robot/rapid.py).
 """
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -25,8 +28,19 @@ GRIP_TIME_S = 0.3         # what a gripper step is counted as (the SmartGripper'
 JOINT_MOVE_SAMPLES = 40   # tool points checked along a joint move
 
 
+# the grippers' home, as services/world/model.py HAND_HOME (a test checks they agree)
+HOME_TOOL = np.array([[-0.22, -0.31, 0.11], [0.22, -0.31, 0.11]])
+RETREAT_M = 0.05          # straight up from where a gripper let go, before the joint move home
+
+
 def home_xyz(arm: int) -> np.ndarray:
-    return yumi.tool_pose(arm, ik.home(arm))[0]
+    return HOME_TOOL[arm].copy()
+
+
+@functools.cache
+def home_q(arm: int) -> np.ndarray:
+    """The arm's home joints: its tool at HOME_TOOL, pointing down (solved once)."""
+    return ik.solve(arm, HOME_TOOL[arm]).q
 
 
 class Planner:
@@ -45,10 +59,36 @@ class Planner:
         self.robot_time_s += GRIP_TIME_S
 
     def move(self, targets: dict, speed: float, wrist_amp: float = 0.0, wrist_hz: float = 0.0) -> None:
-        """Straight tool lines to `targets` ({arm: xyz}) together, the longest at `speed`."""
+        """Straight tool lines to `targets` ({arm: xyz}) together, the longest at `speed`; where
+        that cannot be planned (nor as a joint move), two legs: vertical then horizontal, or
+        horizontal then vertical (a Reidemeister lay-out from the arms' widest spread). The
+        first reason is raised if none can."""
+        try:
+            return self._line_move(targets, speed, wrist_amp, wrist_hz)
+        except ik.Unreachable as e:
+            if wrist_amp:  # a pull with the wrist's oscillation stays one line
+                raise
+            first = e
+        goal = {arm_index(a): np.asarray(p, float) for a, p in targets.items()}
+        start = {a: self.tool(a) for a in goal}
+        for via in ({a: np.array([*start[a][:2], goal[a][2]]) for a in goal},    # vertical first
+                    {a: np.array([*goal[a][:2], start[a][2]]) for a in goal}):   # horizontal first
+            saved = ({a: q.copy() for a, q in self.q.items()}, len(self.steps), self.robot_time_s)
+            try:
+                self._line_move(via, speed)
+                self._line_move(goal, speed)
+                return None
+            except ik.Unreachable:
+                self.q, self.robot_time_s = saved[0], saved[2]
+                del self.steps[saved[1]:]
+        raise first
+
+    def _line_move(self, targets: dict, speed: float, wrist_amp: float = 0.0, wrist_hz: float = 0.0) -> None:
         goal = {arm_index(a): np.asarray(p, float) for a, p in targets.items()}
         start = {a: self.tool(a) for a in goal}
         dist = max(float(np.linalg.norm(goal[a] - start[a])) for a in goal)
+        if dist < 1e-9:  # already there (a leg along one axis only)
+            return
         n = max(1, int(np.ceil(dist / STEP_M)))
         if wrist_amp and wrist_hz:
             n = max(n, int(np.ceil(dist / speed * wrist_hz * WRIST_SAMPLES)))
@@ -93,9 +133,9 @@ class Planner:
         return q
 
     def _joint_move(self, a: int, goal: np.ndarray, n: int, why: ik.Unreachable) -> np.ndarray:
-        """(n, 7) joints (MoveAbsJ interpolates in joint space between them) from the current ones to the goal's nearest IK solution, or Unreachable
-        (with the straight line's reason too) if a sampled tool point leaves the workspace or
-        goes below the floor."""
+        """(n, 7) joints (MoveAbsJ interpolates in joint space between them) from the current
+        ones to the goal's IK solution nearest them whose way there stays over the workspace and
+        above the floor; Unreachable (with the straight line's reason too) if none does."""
         q0 = self.q[a]
         sols = []
         for seed in [q0, *ik.seeds(a, goal)]:
@@ -105,13 +145,21 @@ class Planner:
                 pass
         if not sols:
             raise why
-        q1 = min(sols, key=lambda q: float(np.max(np.abs(q - q0))))
-        for s in np.linspace(0.0, 1.0, JOINT_MOVE_SAMPLES + 1)[1:]:
-            p = yumi.tool_pose(a, q0 + s * (q1 - q0))[0]
+        blocked = ""
+        for q1 in sorted(sols, key=lambda q: float(np.max(np.abs(q - q0)))):
+            blocked = self._blocked(a, q0, q1)
+            if not blocked:
+                return q0 + (np.arange(1, n + 1)[:, None] / n) * (q1 - q0)  # timed by the joints' speed (move)
+        raise ik.Unreachable(f"{why}; and a joint move there passes {blocked}")
+
+    @staticmethod
+    def _blocked(a: int, q0: np.ndarray, q1: np.ndarray) -> str:
+        """Where the tool leaves the workspace or goes below the floor between q0 and q1 ("" if nowhere)."""
+        for f in np.linspace(0.0, 1.0, JOINT_MOVE_SAMPLES + 1)[1:]:
+            p = yumi.tool_pose(a, q0 + f * (q1 - q0))[0]
             if not in_workspace(p) or p[2] < safety.FLOOR_Z:
-                raise ik.Unreachable(f"{why}; and a joint move there passes {np.round(p, 3).tolist()}, "
-                                     f"{'below the floor' if in_workspace(p) else 'past the workspace'}")
-        return q0 + (np.arange(1, n + 1)[:, None] / n) * (q1 - q0)  # timed by the joints' speed (move)
+                return f"{np.round(p, 3).tolist()}, {'below the floor' if in_workspace(p) else 'past the workspace'}"
+        return ""
 
     def grasp(self, arm, point, mode: str, speed: float, approach_height: float, approach_speed: float) -> None:
         """Over the point, straight down onto it, close the jaws (`mode`)."""
@@ -121,6 +169,15 @@ class Planner:
         self.grip(arm, mode)
 
     def release_and_home(self, arms, speed: float) -> None:
+        """Open the jaws, straight up RETREAT_M (where the arm reaches), then home (a line, or
+        where it would flip the IK's branch a joint move)."""
+        arms = [arm_index(a) for a in arms]
         for a in arms:
             self.grip(a, "open")
-        self.move({a: home_xyz(arm_index(a)) for a in arms}, speed)
+        up = {a: self.tool(a) + [0.0, 0.0, RETREAT_M] for a in arms if self.tool(a)[2] < HOME_TOOL[a][2]}
+        if up:
+            try:
+                self.move(up, speed)
+            except ik.Unreachable:  # no room above: home from where it is
+                pass
+        self.move({a: HOME_TOOL[a] for a in arms}, speed)

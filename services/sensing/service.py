@@ -8,6 +8,9 @@ for a state further ahead is refused at once, and the next one is waited for at 
 (5 s), so no request holds sensing's one worker longer. A state of another motion epoch (a
 motion service restarted: services/motion/service.py) replaces the latest whatever its number,
 and a request of an epoch that is no longer the motion's is refused at once: its world is gone.
+With `--live` it renders the newest state at each request whatever its number and epoch, as a
+real camera captures the world as it is (a simulated cell whose state another process publishes:
+tests/fake_cell.py, the fake YuMi controller's world).
 Source `files` serves the images of a folder in name order, looping: `*.png`/`*.jpg` with an
 optional depth beside each (`<stem>_depth.npy` in metres, or `<stem>_depth.png` in mm) and the
 camera in `camera.json` ({"fx", "fy", "cx", "cy", "world_from_camera": 4x4}).
@@ -41,7 +44,7 @@ log = logging.getLogger("sgtm.sensing")
 
 class SimSensing:
     def __init__(self, bus: Bus, width: int | None, height: int | None, camera: str = "phoxi", wait_s: float = 5.0,
-                 calibration: str | None = None):
+                 calibration: str | None = None, live: bool = False):
         from services.world.world import World
 
         self.world = World()
@@ -51,6 +54,7 @@ class SimSensing:
         self.latest: m.SimState | None = None
         self.cv = threading.Condition()
         self.seq = 0
+        self.live = live  # a real camera's contract: the newest state whatever the request's number and epoch
         self.calibration = read_calibration(calibration) if calibration else None
         bus.subscribe_typed("motion", "state", self._on_state)  # a payload that does not decode is logged, dropped
 
@@ -65,6 +69,11 @@ class SimSensing:
         return bool(req.epoch) and self.latest is not None and self.latest.epoch != req.epoch
 
     def __call__(self, req: m.FrameRequest) -> m.CameraFrame:
+        if self.live:  # the world as it is now, as a real camera captures it after the request came
+            with self.cv:
+                if not self.cv.wait_for(lambda: self.latest is not None, self.wait_s):
+                    raise TimeoutError(f"no world state published within {self.wait_s:g} s")
+            return self._render(self.latest)
         with self.cv:
             newest = self.latest.seq if self.latest is not None else 0
             if not self._gone(req) and req.min_state_seq > newest + 1:  # not even in flight: waiting would only hold the worker
@@ -79,6 +88,9 @@ class SimSensing:
         if not ok:
             have = "none" if state is None else state.seq
             raise TimeoutError(f"no world state >= {req.min_state_seq} from motion within {self.wait_s:g} s (have {have})")
+        return self._render(state)
+
+    def _render(self, state: m.SimState) -> m.CameraFrame:
         if self.camera is None:
             from services.world.camera import Camera
 
@@ -133,6 +145,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="phoxi, realsense: a real camera (pip install sgtm[real]; docs/real_cell.md)")
     p.add_argument("--camera", choices=["phoxi", "legacy"], default="phoxi",
                    help="source mujoco: the real cell's PhoXi (1032x772, default) or the earlier far-away camera")
+    p.add_argument("--live", action="store_true",
+                   help="source mujoco: render the newest world state at each request, as a real camera captures the "
+                        "world as it is (no state-number handshake: tests/fake_cell.py's world behind the YuMi backend)")
     p.add_argument("--width", type=int, default=None, help="frame width (default: the camera's own)")
     p.add_argument("--height", type=int, default=None, help="frame height (default: the camera's own)")
     p.add_argument("--dir", default=None, help="folder of frames (source files)")
@@ -171,7 +186,7 @@ def make_handler(args, bus: Bus):
                                tuple(c for c in args.components.split(",") if c), args.range_unit)
         atexit.register(cam.close)  # the camera is released for the next process (a GigE device is one client's)
         return cam
-    return SimSensing(bus, args.width, args.height, args.camera, calibration=args.calibration)
+    return SimSensing(bus, args.width, args.height, args.camera, calibration=args.calibration, live=args.live)
 
 
 def main(argv: list[str] | None = None) -> int:

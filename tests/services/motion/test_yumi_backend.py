@@ -82,6 +82,16 @@ def _golden(name: str, text: str):
     assert text == path.read_text(), f"{name} differs from its golden file (SGTM_UPDATE_GOLDEN=1 to accept)"
 
 
+def test_home_is_the_simulations():
+    from services.robot import yumi
+    from services.robot.yumi_plan import HOME_TOOL, home_q
+    from services.world.model import HAND_HOME
+
+    assert np.array_equal(HOME_TOOL, HAND_HOME)  # the grippers wait where the camera sees them in both
+    for a in (0, 1):
+        assert np.linalg.norm(yumi.tool_pose(a, home_q(a))[0] - HOME_TOOL[a]) < 1e-3
+
+
 def test_golden_two_arm_program():
     """A fixed program (no IK): a one-arm move, grips, a synchronised two-arm move."""
     qa, qb = np.linspace(-0.5, 0.5, 7), np.linspace(0.3, -0.3, 7)
@@ -390,3 +400,33 @@ def test_the_yumi_motion_service_on_the_bus_asks_its_operator_and_obeys_sgtm_sto
     finally:
         stop_process(p)
         fake.close()
+
+
+# --- the fake cell: the fake controller's programs on the simulated cable -----------------------------
+def test_the_fake_cells_world_follows_the_programs():
+    """tests/fake_cell.py's WorldController (what closes the loop in tests/sgtm/test_closed_loop_yumi.py):
+    an exposure planned by the yumi backend and executed on the fake moves the simulation's
+    gripper there, closes it on the cable, drags the cable, and publishes the world after it."""
+    from tests.fake_cell import WorldController
+
+    bus = StubBus()
+    bus.subscribe_typed = lambda *a: None
+    cell = WorldController(bus, tier=1, seed=1_000_002)
+    try:
+        P0 = cell.world.cable_points().copy()
+        end = P0[0] if P0[0][1] > P0[-1][1] else P0[-1]  # an endpoint (the test may read the world: it is evaluation)
+        grasp = (float(end[0]), float(end[1]), 0.01)
+        target = (float(np.clip(end[0] * 0.8, -0.4, 0.4)), float(np.clip(end[1] - 0.1, -0.25, 0.25)), 0.01)
+        y = YumiMotion(bus, Controller(cell.url, timeout_s=2.0))
+        r = y(m.Exposure(id="fx", grasp=grasp, target=target))
+        assert r.status == "ok", r.reason
+        assert [(g[1], g[2]) for g in cell.grasps] == [("pinch", True)], cell.grasps
+        states = [x for s, t, x in bus.published if t == "state"]
+        assert len(states) == 2 and states[-1].seq == 2 and states[-1].seed == 1_000_002  # laid out, then moved
+        P1 = states[-1].cable.numpy()
+        moved = np.linalg.norm(P1 - P0, axis=1)
+        print(f"fake cell: cable moved up to {moved.max() * 1000:.0f} mm; grippers at home "
+              f"{np.round(cell.world.hand_pose(0)[0], 3).tolist()}")
+        assert moved.max() > 0.05
+    finally:
+        cell.close()
