@@ -59,6 +59,10 @@ class Child:
     tail: list[str] = field(default_factory=list)
 
 
+class _Stopping(Exception):
+    """A stop came while a service was still coming up."""
+
+
 class Launcher:
     def __init__(self, compose_file: str | Path, env: dict[str, str], out: IO[str] = sys.stdout,
                  cwd: str | Path | None = None, with_router: bool = True, profiles=None):
@@ -137,6 +141,8 @@ class Launcher:
 
         deadline = time.monotonic() + timeout
         while True:
+            if self.stopping.is_set():  # Ctrl-C or SIGTERM while it starts: stop now, not once it is up
+                raise _Stopping()
             if child.proc.poll() is not None:
                 tail = "\n".join(child.tail[-10:])
                 raise RuntimeError(f"{child.entry.name} exited with code {child.proc.returncode} while starting:\n{tail}")
@@ -177,6 +183,8 @@ class Launcher:
                 on_ready()
             self._supervise()
             return 0
+        except _Stopping:
+            return 130
         except RuntimeError as e:
             self.say("sgtm up", f"error: {e}")
             return 1

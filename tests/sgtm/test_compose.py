@@ -201,3 +201,40 @@ def test_ctrl_c_while_the_launcher_says_a_line_does_not_hang_it(tmp_path):
     out = subprocess.run([PY, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.splitlines() == ["a | a line", "sgtm up | SIGINT: stopping all services", "stopping"], out.stdout
+
+
+def test_a_stop_while_a_service_starts_stops_everything_at_once(tmp_path):
+    """SIGTERM to `sgtm up` while it waits for a service's liveliness (one that never comes)
+    stops every process it started within seconds, not once that wait runs out."""
+    import signal
+    import subprocess
+    import threading
+    import time
+
+    from tests.conftest import PY, REPO, free_port, wait_until
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    (tmp_path / "c.yaml").write_text(
+        "services:\n  bus: {command: [sgtm, bus], labels: {sgtm.role: router}}\n"
+        "  slow: {command: [python, -c, 'import time; time.sleep(120)'], depends_on: [bus]}\n")
+    p = subprocess.Popen([PY, "-m", "sgtm", "up", "--compose", str(tmp_path / "c.yaml"), "--bus", endpoint,
+                          "--record", str(tmp_path / "r.mcap"), "--wait", "120"], cwd=REPO,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(iter(p.stdout.readline, "")), daemon=True).start()
+    wait_until(lambda: any("slow" in ln and "started (pid" in ln for ln in lines), 60, what="the slow entry started")
+    pid = int(next(ln for ln in lines if "slow" in ln and "started (pid" in ln).split("pid ")[1].split(")")[0])
+    t0 = time.monotonic()
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(30) == 130
+    took = time.monotonic() - t0
+    time.sleep(0.2)
+    assert took < 15 and not _alive(pid), (took, "".join(lines))
+
+
+def _alive(pid: int) -> bool:
+    """Whether the process runs (a zombie awaiting its parent's wait does not)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] not in ("Z", "X")
+    except FileNotFoundError:
+        return False
