@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -80,8 +81,6 @@ class ResetPrompt:
         if p.id in self.asked:  # repeated until answered: asked once
             return
         self.asked.add(p.id)
-        import threading
-
         threading.Thread(target=self._ask, args=(p,), daemon=True, name="reset-prompt").start()
 
     def _ask(self, p: m.ResetPending) -> None:

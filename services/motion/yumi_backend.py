@@ -50,8 +50,6 @@ from services.world.world import APPROACH_HEIGHT, APPROACH_SPEED
 log = logging.getLogger("sgtm.motion.yumi")
 
 WIDTH = {"open": 0.025, "cage": rapid.CAGE_MM / 1000.0, "pinch": 0.007}  # SmartGripper: 0-25 mm stroke
-PLANNED = (m.Exposure, m.CagePinchDilation, m.PartialCagePinchDilation, m.ReidemeisterMove,
-           m.IncrementalReidemeisterStage, m.CageCageDilation, m.Shake, m.ResetWorld)
 JOINT_TOL = 0.01  # rad: after a program the arms are where it ends, or it did not finish
 
 
@@ -187,20 +185,17 @@ class YumiMotion:
                                      True if staged else cmd.layout)
             stage, last = (cmd.stage, cmd.n_stages - 1) if staged else (None, None)
 
-            def run(pn: Planner):
-                if stage in (None, 0):
+            def run(pn: Planner):  # a whole move (stage None), or one stage of the staged form
+                if stage in (None, 0):  # grasp both, rise
                     for arm, xyz in (("left", pl.left), ("right", pl.right)):
                         pn.grasp(arm, xyz, "pinch", DEFAULT_SPEED, APPROACH_HEIGHT, APPROACH_SPEED)
                     pn.move(pl.path[0], DEFAULT_SPEED)
                     if stage == 0:
                         return [True, True]
-                    waypoints = pl.path[1:]
-                elif stage < last:
+                elif stage < last:  # holding: a share of the way out
                     pn.move(P.stage_waypoint(pl, stage, last + 1), DEFAULT_SPEED)
                     return []
-                else:
-                    waypoints = pl.path[1:]
-                for wp in waypoints:
+                for wp in pl.path[1:]:  # out, lay down, let go
                     pn.move(wp, DEFAULT_SPEED)
                 pn.release_and_home(("left", "right"), DEFAULT_SPEED)
                 return [True, True] if stage is None else []

@@ -5,10 +5,12 @@ keeps to the commanded speed and no joint passes JOINT_SPEED_SHARE of its maximu
 A straight line the arm cannot follow on one branch of its kinematics (a joint would jump:
 near full stretch, where the YuMi's elbow is straight, the IK's branch flips) is planned as a
 joint move instead: from the current joints to the goal's IK solution nearest them, joints
-interpolated, every sampled tool point checked over the workspace and above the floor (a
-transit, not a line: the primitives' grasps and pulls stay straight). Home is the tool at the
+interpolated, every sampled tool point checked over the workspace and above the floor (the
+tool leaves the line between its ends; a pull with the wrist's oscillation is never replaced);
+where that is blocked too, two lines, vertical then horizontal or the other way. Home is the tool at the
 simulation's HAND_HOME (over the table's near edge, where the camera sees the grippers in its
-bottom rows), reached by a straight retreat up and a line there. The result is a list of rapid.Move / rapid.Grip steps (services/robot/rapid.py).
+bottom rows), reached by a straight retreat up and a move there. The result is a list of
+rapid.Move / rapid.Grip steps (services/robot/rapid.py).
 """
 from __future__ import annotations
 
@@ -30,7 +32,7 @@ JOINT_MOVE_SAMPLES = 40   # tool points checked along a joint move
 
 # the grippers' home, as services/world/model.py HAND_HOME (a test checks they agree)
 HOME_TOOL = np.array([[-0.22, -0.31, 0.11], [0.22, -0.31, 0.11]])
-RETREAT_M = 0.05          # straight up from where a gripper let go, before the joint move home
+RETREAT_M = 0.05          # straight up from where a gripper let go, before it goes home
 
 
 def home_xyz(arm: int) -> np.ndarray:
@@ -39,7 +41,8 @@ def home_xyz(arm: int) -> np.ndarray:
 
 @functools.cache
 def home_q(arm: int) -> np.ndarray:
-    """The arm's home joints: its tool at HOME_TOOL, pointing down (solved once)."""
+    """Joints that put the arm's tool at HOME_TOOL, pointing down (solved once; the fake
+    controller's arms start there)."""
     return ik.solve(arm, HOME_TOOL[arm]).q
 
 
