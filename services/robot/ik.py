@@ -40,6 +40,11 @@ class Unreachable(ValueError):
     """No joint configuration within limits puts the tool at the target; the message says why."""
 
 
+class JointJump(Unreachable):
+    """Each point is reachable, but a joint would jump more than MAX_JUMP between two of them
+    (the IK's branch flips): the line cannot be followed as one."""
+
+
 @dataclasses.dataclass
 class Solution:
     q: np.ndarray          # the arm's 7 joints, chain order (rad)
@@ -189,7 +194,7 @@ def solve_path(arm: int, waypoints, q0=None) -> np.ndarray:
             jump = np.abs(sol.q - q)
             j = int(np.argmax(jump))
             if jump[j] > MAX_JUMP:
-                raise Unreachable(f"waypoint {k} {np.round(p, 3).tolist()}: joint {yumi.arm_joints(arm)[j]} would "
+                raise JointJump(f"waypoint {k} {np.round(p, 3).tolist()}: joint {yumi.arm_joints(arm)[j]} would "
                                   f"jump {jump[j]:.2f} rad (> {MAX_JUMP})")
         q = sol.q
         out.append(q)

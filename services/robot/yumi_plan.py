@@ -18,7 +18,7 @@ import functools
 
 import numpy as np
 
-from services.robot import arm_index, ik, in_workspace, safety, yumi
+from services.robot import GRIPPER_HOME, arm_index, ik, in_workspace, safety, yumi
 from services.robot.rapid import Grip, Move
 
 STEP_M = 0.02             # longest tool line between two MoveAbsJ points
@@ -30,13 +30,8 @@ GRIP_TIME_S = 0.3         # what a gripper step is counted as (the SmartGripper'
 JOINT_MOVE_SAMPLES = 40   # tool points checked along a joint move
 
 
-# the grippers' home, as services/world/model.py HAND_HOME (a test checks they agree)
-HOME_TOOL = np.array([[-0.22, -0.31, 0.11], [0.22, -0.31, 0.11]])
+HOME_TOOL = GRIPPER_HOME  # the simulation's home too (services/world/model.py HAND_HOME)
 RETREAT_M = 0.05          # straight up from where a gripper let go, before it goes home
-
-
-def home_xyz(arm: int) -> np.ndarray:
-    return HOME_TOOL[arm].copy()
 
 
 @functools.cache
@@ -100,8 +95,8 @@ class Planner:
         for a in goal:
             try:
                 joints[a] = self._line(a, start[a], start[a] + f * (goal[a] - start[a]))
-            except ik.Unreachable as e:
-                if wrist_amp or "jump" not in str(e):  # out of reach is out of reach; a shake's line stays one
+            except ik.JointJump as e:  # out of reach stays out of reach
+                if wrist_amp:  # a pull with the wrist's oscillation stays one line
                     raise
                 joints[a] = self._joint_move(a, goal[a], n, e)
         dt_line = dist / n / speed
@@ -131,7 +126,7 @@ class Planner:
         jump = np.abs(q[0] - self.q[a])
         if jump.max() > ik.MAX_JUMP:
             j = int(np.argmax(jump))
-            raise ik.Unreachable(f"{np.round(pts[0], 3).tolist()}: joint {yumi.arm_joints(a)[j]} would jump "
+            raise ik.JointJump(f"{np.round(pts[0], 3).tolist()}: joint {yumi.arm_joints(a)[j]} would jump "
                                  f"{jump[j]:.2f} rad (> {ik.MAX_JUMP})")
         return q
 
