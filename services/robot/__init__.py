@@ -20,6 +20,9 @@ ARM_Z_MIN = 0.0             # lowest (the fingertips touch the foam)
 WORKSPACE_CENTRE = np.array([0.0, 0.05, 0.0])  # in front of the robot, both arms reach it
 MAX_SEPARATION = 1.05       # the grippers cannot be farther apart than this (two 0.56 m arms)
 MIN_LIFT_Z = 0.07           # a Reidemeister move lifts each grasp at least this high, or is refused
+# where the grippers wait: over the table's near edge, where the real cell's camera sees them
+# across the bottom of its frame (the simulation's HAND_HOME, the YuMi backend's home)
+GRIPPER_HOME = np.array([[-0.22, -0.31, 0.11], [0.22, -0.31, 0.11]])
 
 MAX_SPEED = 1.0          # m/s, the fastest a primitive may ask a gripper to move
 DEFAULT_SPEED = 0.4      # m/s, the paper's code moved at about this speed

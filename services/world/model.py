@@ -88,11 +88,11 @@ FINGER_CLOSED = CABLE_RADIUS + 0.0005 + FINGER_HALF
 
 # --- robot layout ---------------------------------------------------------------------
 # The arms' reach and speeds are the robot's, in services/robot.
-from services.robot import ARM_BASES, ARM_NAMES, ARM_REACH, ARM_Z_MAX, ARM_Z_MIN  # noqa: E402,F401
+from services.robot import ARM_BASES, ARM_NAMES, ARM_REACH, ARM_Z_MAX, ARM_Z_MIN, GRIPPER_HOME  # noqa: E402,F401
 # The grippers' home: above the table's near edge, where the real cell's camera sees them across
 # the bottom of its frame. It varies with the world seed (`hand_home`), as a real cell's arm
 # poses do between runs, within HOME_JITTER.
-HAND_HOME = np.array([[-0.22, -0.31, 0.11], [0.22, -0.31, 0.11]])
+HAND_HOME = GRIPPER_HOME
 HOME_JITTER = np.array([0.04, 0.03, 0.02])
 HAND_CLEAR = np.array([[-0.30, -0.55, 0.50], [0.30, -0.55, 0.50]])  # out of the way while the cable is laid
 PARK = np.array([[-1.0, 0.0, -3.0], [1.0, 0.0, -3.0]])             # unused cages
