@@ -27,9 +27,8 @@ from urllib.parse import parse_qs, urlparse
 import numpy as np
 
 from services.robot import units, yumi, yumi_plan
-
-TASKS = ("T_ROB_L", "T_ROB_R")
-MECH = ("ROB_L", "ROB_R")
+from services.robot.rapid import TASKS
+from services.robot.rws import MECHUNITS as MECH
 _MOVE = re.compile(r"MoveAbsJ \[\[([^\]]+)\],\[([^\]]+)\]\](?:\\ID:=(\d+))?, \w+\\T:=([\d.]+), (fine|z\d+), tool0;")
 _PROC = re.compile(r"PROC (\w+)\(\)\n(.*?)\n\s*ENDPROC", re.S)
 

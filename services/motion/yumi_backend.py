@@ -43,7 +43,7 @@ import numpy as np
 from schemas import messages as m
 from services.motion import primitives as P
 from services.robot import DEFAULT_SPEED, ik, rapid, safety, yumi
-from services.robot.rws import TASKS, Controller, ControllerError, Stopped
+from services.robot.rws import Controller, ControllerError, Stopped
 from services.robot.yumi_plan import Planner
 from services.world.world import APPROACH_HEIGHT, APPROACH_SPEED
 
@@ -51,6 +51,11 @@ log = logging.getLogger("sgtm.motion.yumi")
 
 WIDTH = {"open": 0.025, "cage": rapid.CAGE_MM / 1000.0, "pinch": 0.007}  # SmartGripper: 0-25 mm stroke
 JOINT_TOL = 0.01  # rad: after a program the arms are where it ends, or it did not finish
+
+
+def _grasp(pn: Planner, arm, xyz, mode: str) -> None:
+    """Over the point, down onto it and close, at the mujoco backend's approach (World.pinch, cage)."""
+    pn.grasp(arm, xyz, mode, DEFAULT_SPEED, APPROACH_HEIGHT, APPROACH_SPEED)
 
 
 def auto_confirm(cmd: m.ResetWorld) -> bool:
@@ -154,7 +159,7 @@ class YumiMotion:
             pl = P.plan_exposure(cmd.grasp, cmd.target, cmd.arm)
 
             def run(pn: Planner):
-                pn.grasp(pl.arm, pl.grasp, "pinch", DEFAULT_SPEED, APPROACH_HEIGHT, APPROACH_SPEED)
+                _grasp(pn, pl.arm, pl.grasp, "pinch")
                 for xyz in (pl.lift, pl.carry, pl.target):
                     pn.move({pl.arm: xyz}, DEFAULT_SPEED)
                 pn.release_and_home((pl.arm,), DEFAULT_SPEED)
@@ -169,8 +174,8 @@ class YumiMotion:
                                        0.0, 0.0, 0.0)
 
             def run(pn: Planner):
-                pn.grasp(pl.arm_p, pl.pinch, "pinch", DEFAULT_SPEED, APPROACH_HEIGHT, APPROACH_SPEED)
-                pn.grasp(pl.arm_c, pl.cage, "cage", DEFAULT_SPEED, APPROACH_HEIGHT, APPROACH_SPEED)
+                _grasp(pn, pl.arm_p, pl.pinch, "pinch")
+                _grasp(pn, pl.arm_c, pl.cage, "cage")
                 pn.move(pl.up, DEFAULT_SPEED)
                 pn.move(pl.pull, DEFAULT_SPEED, pl.wrist_amp, pl.wrist_hz)
                 pn.move(pl.lay, DEFAULT_SPEED)
@@ -188,7 +193,7 @@ class YumiMotion:
             def run(pn: Planner):  # a whole move (stage None), or one stage of the staged form
                 if stage in (None, 0):  # grasp both, rise
                     for arm, xyz in (("left", pl.left), ("right", pl.right)):
-                        pn.grasp(arm, xyz, "pinch", DEFAULT_SPEED, APPROACH_HEIGHT, APPROACH_SPEED)
+                        _grasp(pn, arm, xyz, "pinch")
                     pn.move(pl.path[0], DEFAULT_SPEED)
                     if stage == 0:
                         return [True, True]
@@ -205,7 +210,7 @@ class YumiMotion:
 
             def run(pn: Planner):
                 for arm, xyz in ((pl.arm_a, pl.a), (pl.arm_b, pl.b)):
-                    pn.grasp(arm, xyz, "cage", DEFAULT_SPEED, APPROACH_HEIGHT, APPROACH_SPEED)
+                    _grasp(pn, arm, xyz, "cage")
                 for wp in (pl.up, pl.pull, pl.lay):
                     pn.move(wp, DEFAULT_SPEED)
                 pn.release_and_home((pl.arm_a, pl.arm_b), DEFAULT_SPEED)
@@ -216,7 +221,7 @@ class YumiMotion:
                               cmd.seed, cmd.arm)
 
             def run(pn: Planner):
-                pn.grasp(pl.arm, pl.grasp, "pinch", DEFAULT_SPEED, APPROACH_HEIGHT, APPROACH_SPEED)
+                _grasp(pn, pl.arm, pl.grasp, "pinch")
                 for k, xyz in enumerate(pl.path):
                     stroke = 2 <= k < len(pl.path) - 1
                     pn.move({pl.arm: xyz}, pl.speed if stroke else DEFAULT_SPEED)
@@ -273,7 +278,7 @@ class YumiMotion:
             self.moving = True
         t0 = time.monotonic()
         try:
-            self.ctl.run(rapid.MODULE, text, dict(zip(TASKS, rapid.ROUTINES)), deadline_s=3 * pn.robot_time_s + 5.0,
+            self.ctl.run(rapid.MODULE, text, dict(zip(rapid.TASKS, rapid.ROUTINES)), deadline_s=3 * pn.robot_time_s + 5.0,
                          should_stop=lambda: self.stop is not None)
             end = {a: self.ctl.joints(a) for a in (0, 1)}
             for a, qa in pn.q.items():

@@ -31,7 +31,6 @@ from services.robot import units
 
 log = logging.getLogger("sgtm.rws")
 
-TASKS = ("T_ROB_L", "T_ROB_R")
 MECHUNITS = ("ROB_L", "ROB_R")
 
 

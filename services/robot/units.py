@@ -16,19 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
-CHAIN = ("1", "2", "7", "3", "4", "5", "6")  # services/robot/yumi.py CHAIN
+from services.robot.yumi import CHAIN
 # chain index of each controller robax (joints 1..6), and of eax_a (joint 7)
 ROBAX_FROM_CHAIN = np.array([CHAIN.index(s) for s in ("1", "2", "3", "4", "5", "6")])
 EAX_A_FROM_CHAIN = CHAIN.index("7")
 EAX_UNUSED = 9e9
-
-
-def deg(rad):
-    return np.degrees(np.asarray(rad, float))
-
-
-def rad(deg_):
-    return np.radians(np.asarray(deg_, float))
 
 
 def mm(m_):

@@ -110,7 +110,7 @@ def test_golden_exposure_program_runs_on_the_fake(fake):
     f2 = FakeController()
     try:
         y2 = backend(f2)
-        y2.ctl.run(rapid.MODULE, (GOLDEN / "exposure.mod").read_text(), dict(zip(("T_ROB_L", "T_ROB_R"), rapid.ROUTINES)), 10.0)
+        y2.ctl.run(rapid.MODULE, (GOLDEN / "exposure.mod").read_text(), dict(zip(rapid.TASKS, rapid.ROUTINES)), 10.0)
         assert [e["mode"] for e in f2.events if e["kind"] == "grip"] == ["pinch", "open"]
     finally:
         f2.close()
