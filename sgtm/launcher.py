@@ -70,6 +70,7 @@ class Launcher:
         self.env = env
         project = Path(cwd) if cwd else project_dir(self.compose_file)
         entries = select(load(self.compose_file, compose_env(project, env)), profiles)
+        self.profiles = list(profiles or DEFAULT_PROFILES)
         # without the router: another stack's router (or the benchmark's) carries this cell
         self.entries = [e for e in start_order(entries) if with_router or not e.is_router]
         width = max(len(e.name) for e in self.entries)
@@ -285,7 +286,6 @@ def run(args) -> int:
             check_free(env["SGTM_BUS"], env["SGTM_CELL"], env.get("SGTM_TLS"))
         asked = args.profile or [p for p in os.environ.get("SGTM_PROFILE", "").split(",") if p]
         launcher = Launcher(compose, env, with_router=not args.join, profiles=asked)
-        profiles = asked or list(DEFAULT_PROFILES)
     except ComposeError as e:
         print(f"sgtm up: {e}", file=sys.stderr)
         return 2
@@ -295,7 +295,7 @@ def run(args) -> int:
     launcher.install_signal_handlers()
     launcher.say("sgtm up", f"compose {launcher.compose_file}, bus {env['SGTM_BUS']}"
                             f"{' (joined: no router of its own)' if args.join else ''}, cell {env['SGTM_CELL']}, "
-                            f"profile {','.join(profiles)}, "
+                            f"profile {','.join(launcher.profiles)}, "
                             f"recording to {env['SGTM_RECORD']}"
                             + (f", mutual TLS with the certificates of {env['SGTM_TLS']}" if "SGTM_TLS" in env else ""))
     return launcher.up(ready_timeout=args.wait)
