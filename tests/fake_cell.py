@@ -22,11 +22,9 @@ import logging
 import secrets
 import signal
 import threading
-import zlib
 
 import numpy as np
 
-from schemas import Array
 from schemas import messages as m
 from tests.fake_rws import FakeController
 
@@ -97,14 +95,12 @@ class WorldController(FakeController):
         log.info("cable laid out: tier %d, seed %d", tier, seed)
 
     def publish_state(self) -> None:
+        from services.motion.service import sim_state
+
         with self.lock:
-            w = self.world
             self.seq += 1
             self.since_reset += 1
-            state = {k: Array.of(np.asarray(v)) for k, v in w.get_state().items()}
-            msg = m.SimState(seq=self.seq, sim_time_s=float(w.sim_time), tier=self.tier, seed=self.seed,
-                             cable=Array.of(w.cable_points()), state=state,
-                             render_seed=zlib.crc32(f"{self.seed}:{self.since_reset}".encode()), epoch=self.epoch)
+            msg = sim_state(self.world, self.seq, self.tier, self.seed, self.since_reset, self.epoch)
         self.bus.publish("motion", "state", msg)
 
 

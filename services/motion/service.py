@@ -44,6 +44,15 @@ from services.bus import Bus, run_service
 log = logging.getLogger("sgtm.motion")
 
 
+def sim_state(world, seq: int, tier: int, seed: int, since_reset: int, epoch: str, cable=None) -> m.SimState:
+    """The world's state as sensing renders it: the scene's look (render seed) a pure function of
+    the world seed and the states since the reset, not of `seq` (tests/fake_cell.py's world too)."""
+    cable = world.cable_points() if cable is None else cable
+    state = {k: Array.of(np.asarray(v)) for k, v in world.get_state().items()}
+    return m.SimState(seq=seq, sim_time_s=float(world.sim_time), tier=tier, seed=seed, cable=Array.of(cable),
+                      state=state, render_seed=zlib.crc32(f"{seed}:{since_reset}".encode()), epoch=epoch)
+
+
 class SimMotion:
     """The mujoco backend: one World, one command at a time. An emergency stop (`motion/stop`,
     `sgtm stop`) halts a running motion within a few physics steps and every command after it
@@ -78,11 +87,8 @@ class SimMotion:
         self.since_reset += 1
         w = self.world
         cable = w.cable_points()
-        state = {k: Array.of(np.asarray(v)) for k, v in w.get_state().items()}
-        self.bus.publish("motion", "state", m.SimState(seq=self.seq, sim_time_s=float(w.sim_time), tier=self.tier,
-                                                       seed=self.seed, cable=Array.of(cable), state=state,
-                                                       render_seed=zlib.crc32(f"{self.seed}:{self.since_reset}".encode()),
-                                                       epoch=self.epoch))
+        self.bus.publish("motion", "state", sim_state(w, self.seq, self.tier, self.seed, self.since_reset, self.epoch,
+                                                      cable))
         self.bus.publish("motion", "robot", self.robot.state(w, self.seq))
         if self.publish_truth:
             truth = ground_truth(cable, seq=self.seq, sim_time_s=float(w.sim_time))
