@@ -9,7 +9,7 @@ bench/fuzz.py) and its count of open file descriptors (/proc/PID/fd). Prints a t
 process: at the 5th rollout and at the last, the growth in percent (target: under 10%), file
 descriptors at both (target: no growth), and the restarts seen (a process whose pid changed).
 One reading is noisy: sensing's swings by ~15% from one rollout to the next (the renderer's
-memory follows what the frame shows: measured flat over repeated renders of one scene), so the
+memory moves with what it renders, up and down: bench/render_memory.py), so the
 growth is also given between the medians of five readings at each end (rollouts 3-7 and the
 last five), which is what the target is checked on. Writes DIR/soak.json with every reading.
 """

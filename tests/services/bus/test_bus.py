@@ -12,7 +12,7 @@ import pytest
 
 import schemas as s
 from services.bus import Bus, BusError, BusTimeout, MissingServices, RemoteError
-from tests.conftest import PY, REPO, spawn, stop
+from tests.conftest import PY, REPO, spawn, stop, wait_until
 
 
 def test_request_reply_round_trip(echo):
@@ -58,6 +58,8 @@ def test_malformed_payload_gets_error_reply_and_service_keeps_serving(echo):
     got.clear()
     echo.put(echo.key("echo", "req"), b"\xc1\xc1 not msgpack")  # no id to answer: dropped
     assert echo.call("echo", s.ResetWorld(id="", tier=1, seed=4), timeout=5).robot_time_s == 4
+    # the call's own subscription had its reply; this test's subscription gets it on another thread
+    wait_until(lambda: len(replies) >= 2, 5, what="the valid request's reply on the test's subscription")
     err1, answered = replies[:2]
     assert isinstance(err1, s.ErrorReply) and err1.kind == "malformed" and err1.id == "bad:1"
     assert "ResetWorld" in err1.reason and "tier" in err1.reason
