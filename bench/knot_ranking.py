@@ -33,6 +33,7 @@ from services.detection.knotfilter import kept_knots  # noqa: E402
 from services.detection.train import MATCH_IOU as KNOT_IOU, match  # noqa: E402
 from services.nets.datasets import load_split, read_frame  # noqa: E402
 from services.nets import set_threads  # noqa: E402
+from services.vision.scale import working  # noqa: E402
 from sgtm.seeds import EVAL_SEED_START  # noqa: E402
 
 KNOT = CLASSES.index("knot")
@@ -40,18 +41,20 @@ PRECISIONS = (0.99, 0.98, 0.97)
 RAW_FLOOR = 0.05
 
 
-def frames_of(args) -> list[tuple[np.ndarray, np.ndarray, list]]:
-    """(rgb, depth, true knot boxes) of each frame."""
+def frames_of(args) -> list[tuple[np.ndarray, np.ndarray, list, float]]:
+    """(rgb, depth, true knot boxes, focal length) of each frame: each detector resamples the
+    frame to the scale its weights record, as the service does."""
     if args.scenes:
         with open(args.scenes, "rb") as f:
             scenes = pickle.load(f)["scenes"]
         if any(sc.seed < EVAL_SEED_START for sc in scenes):
             raise SystemExit(f"{args.scenes}: held-out states have seeds from 1,000,000 up")
-        return [(sc.frame.image(), sc.frame.depth_m(), [k.box_px for k in sc.truth.knot_list]) for sc in scenes]
+        return [(sc.frame.image(), sc.frame.depth_m(), [k.box_px for k in sc.truth.knot_list], sc.frame.intrinsics.fx)
+                for sc in scenes]
     out = []
     for s in load_split(args.frames):
         rgb, depth = read_frame(s)
-        out.append((rgb, depth, [tuple(k["box"]) for k in s["knots"]]))
+        out.append((rgb, depth, [tuple(k["box"]) for k in s["knots"]], s["intrinsics"][0]))
     return out
 
 
@@ -61,15 +64,16 @@ def truth_index(box, truths: list) -> tuple[float, int]:
 
 
 def ranking(det: Detector, frames) -> dict:
-    n_true = sum(len(t) for _, _, t in frames)
+    n_true = sum(len(t) for _, _, t, _ in frames)
     ranked, kept_at_99, boxes_at_99, true_at_99 = [], 0, 0, 0  # ranked: (frame, raw, IoU with nearest true knot, it)
-    for fi, (rgb, depth, truths) in enumerate(frames):
-        at_99 = [(b.cls, b.box, b.score) for b in det.detect(rgb, depth)]
+    for fi, (rgb, depth, truths, fx) in enumerate(frames):
+        at_99 = [(b.cls, b.box, b.score) for b in det.detect(rgb, depth, fx=fx)]
         flags, found = match(at_99, [(KNOT, t) for t in truths], "knot")
         kept_at_99, boxes_at_99, true_at_99 = kept_at_99 + found, boxes_at_99 + len(flags), true_at_99 + sum(flags)
-        _, out = det._forward(rgb, depth)
-        for box, raw in kept_knots(rgb, [(b, float(r)) for b, r in det._raw_knots(out, RAW_FLOOR)], det.loop_filter):
-            ranked.append((fi, raw, *truth_index(box, truths)))
+        w = working(rgb, depth, fx, det.model.cfg.mm_per_px)
+        _, out = det._forward(w.rgb, w.depth)
+        for box, raw in kept_knots(w.rgb, [(b, float(r)) for b, r in det._raw_knots(out, RAW_FLOOR)], det.loop_filter):
+            ranked.append((fi, raw, *truth_index(w.box_to_frame(box), truths)))
     ranked.sort(key=lambda r: -r[1])
     ceilings = {}
     for p in PRECISIONS:

@@ -63,6 +63,10 @@ def add_detection(p: argparse.ArgumentParser) -> None:
                    help="what the input's height channel is measured from (default: the --init weights' own, "
                         "'table' for fresh weights; see services.nets.HEIGHT_REFS): 'table' with --init weights of "
                         "'median' trains them on to the table's height")
+    p.add_argument("--mm-per-px", type=float, default=None, metavar="MM",
+                   help="the scale the detector works at, coarser than the frames' (default: the frames' own, "
+                        "services/vision/scale.py's 1.5 mm); the frames are resampled to it, as the service "
+                        "resamples its requests to the scale the weights record (the shipped detector: 2.55)")
 
 
 def add_verifier(p: argparse.ArgumentParser) -> None:

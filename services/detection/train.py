@@ -25,7 +25,7 @@ from services.detection import model as detection_model
 from services.vision.boxes import iou
 from services.detection.knotfilter import kept_knots
 from services.nets import HEIGHT_REFS, set_threads
-from services.nets.datasets import load_split, read_frame, sample_mm_per_px, working_scale_of
+from services.nets.datasets import at_scale, load_split, read_frame, sample_mm_per_px, working_scale_of
 from services.nets.training import (CHECKPOINT_EVERY, checkpoint_path, cosine_with_warmup, load_checkpoint,
                                     save_checkpoint, split_held_out)
 from services.nets.training import step as train_step
@@ -305,7 +305,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
           threads: int, init: str | None = None, hold_out: tuple[int, ...] = (), calibrate_on: str = "all",
           calibrate_kept: bool = False, add_stage: int = 0, add_blocks: tuple[int, ...] = (),
           height_ref: str | None = None, cumulative_at: float | None = None, resume: bool = False, log=print,
-          cumulative_classes: tuple[str, ...] = ("knot",)) -> dict:
+          cumulative_classes: tuple[str, ...] = ("knot",), mm_per_px: float | None = None) -> dict:
     """Train (or, with `steps` 0 and `init`, calibrate again) and save the weights to `out`.
     A checkpoint is kept beside `out` every CHECKPOINT_EVERY steps; `resume` goes on from it
     (the same options give the same weights as an uninterrupted run)."""
@@ -316,6 +316,10 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     train_s, val_s = split_held_out(load_split(data), load_split(val) if val else [], tuple(hold_out))
+    if mm_per_px is not None:  # a detector that works coarser than the frames were made
+        if not mm_per_px > 0:
+            raise ValueError(f"--mm-per-px is a scale in millimetres per pixel, not {mm_per_px}")
+        train_s, val_s = at_scale(train_s, mm_per_px), at_scale(val_s, mm_per_px)
     model, _, init_meta = detection_model.load(Path(init)) if init else (detection_model.CenterNetLite(), None, {})  # continue from earlier weights
     if add_stage:
         model = detection_model.grown(model, add_stage)
@@ -333,7 +337,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
 
     signature = {"data": data, "val": val, "steps": steps, "batch": batch, "crop": crop, "lr": lr, "seed": seed,
                  "init": init, "hold_out": list(hold_out), "add_stage": add_stage, "add_blocks": list(add_blocks),
-                 "height_ref": model.cfg.height_ref}
+                 "height_ref": model.cfg.height_ref, **({"mm_per_px": mm_per_px} if mm_per_px is not None else {})}
     first, ema = 0, None
     ck = load_checkpoint(out, signature) if resume and steps else None
     if ck is not None:
@@ -384,7 +388,7 @@ def run(args: argparse.Namespace) -> int:
         train(args.data, args.val, Path(args.out), args.steps, args.batch, args.crop, args.lr, args.seed, args.threads,
               args.init, args.hold_out, args.calibrate_on, args.calibrate_kept, args.add_stage,
               tuple(args.add_blocks), args.height_ref, args.cumulative_at, args.resume,
-              cumulative_classes=tuple(c for c in args.cumulative_classes.split(",") if c))
+              cumulative_classes=tuple(c for c in args.cumulative_classes.split(",") if c), mm_per_px=args.mm_per_px)
     except (FileNotFoundError, ValueError) as e:
         print(f"sgtm train detection: {e}", file=sys.stderr)
         return 2

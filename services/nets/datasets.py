@@ -33,14 +33,53 @@ def sample_mm_per_px(s: dict) -> float:
 
 
 def working_scale_of(samples: list[dict]) -> float | None:
-    """The scale the frames were resampled to (services/vision/scale.py), or None for frames of
-    the first camera, kept as rendered."""
+    """The scale the frames were resampled to (services/vision/scale.py, or `at_scale`), or
+    None for frames of the first camera, kept as rendered."""
     from services.vision.scale import WORKING_MM_PER_PX
 
-    return WORKING_MM_PER_PX if samples and all("mm_per_px" in s for s in samples) else None
+    if not samples or not all("mm_per_px" in s for s in samples):
+        return None
+    return samples[0].get("_scale", WORKING_MM_PER_PX)
 
 
 def read_frame(s: dict) -> tuple[np.ndarray, np.ndarray]:
     rgb = cv2.cvtColor(cv2.imread(str(Path(s["_root"]) / s["image"]), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     depth = cv2.imread(str(Path(s["_root"]) / s["depth"]), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000.0
+    if "_resample" in s:  # a frame of `at_scale`: resampled as the services resample theirs
+        from services.vision.scale import working
+
+        w = working(rgb, depth, 1.0, s=s["_resample"])
+        rgb, depth = w.rgb, w.depth
     return rgb, depth
+
+
+def _scaled_uv(uv, f: float) -> list[float]:
+    return [(float(v) + 0.5) * f - 0.5 for v in uv]
+
+
+def at_scale(samples: list[dict], mm_per_px: float) -> list[dict]:
+    """The frames as they are seen at the coarser scale `mm_per_px` (a detector that works
+    there): each one's pixel labels restated at that scale and its frame resampled when read
+    (`read_frame`). Frames already as coarse are kept as they are (nothing is upsampled)."""
+    out = []
+    for s in samples:
+        f = sample_mm_per_px(s) / mm_per_px
+        if f > 0.98:
+            out.append(dict(s, _scale=mm_per_px))
+            continue
+        w, h = max(1, int(round(s["width"] * f))), max(1, int(round(s["height"] * f)))
+        f = w / s["width"]  # as `working` rounds it
+        t = dict(s, _resample=f, _scale=mm_per_px, width=w, height=h, mm_per_px=round(sample_mm_per_px(s) / f, 4))
+        t["endpoints"] = [dict(e, px=_scaled_uv(e["px"], f), box=_scaled_uv(e["box"], f)) for e in s["endpoints"]]
+        t["knots"] = [dict(k, box=_scaled_uv(k["box"], f),
+                           **{key: _scaled_uv(k[key], f) for key in ("cage_px", "pinch_px") if k.get(key) is not None})
+                      for k in s["knots"]]
+        if "centerline" in s:
+            t["centerline"] = [_scaled_uv(uv, f) for uv in s["centerline"]]
+        if "crossings" in s:
+            t["crossings"] = [[i, j, _scaled_uv(uv, f)] for i, j, uv in s["crossings"]]
+        if "intrinsics" in s:
+            fx, fy, cx, cy = s["intrinsics"]
+            t["intrinsics"] = [fx * f, fy * f, (cx + 0.5) * f - 0.5, (cy + 0.5) * f - 0.5]
+        out.append(t)
+    return out
