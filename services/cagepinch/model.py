@@ -80,10 +80,11 @@ def crop_from_maps(grey: np.ndarray, height: np.ndarray, g: CropGeometry, tail_p
     return np.stack([(grey_c - 0.25) / 0.25, np.clip(height_c, -1, 4), tail]).astype(np.float32)
 
 
-def crop_input(rgb: np.ndarray, depth: np.ndarray, g: CropGeometry, tail_px, height_ref: str) -> np.ndarray:
+def crop_input(rgb: np.ndarray, depth: np.ndarray, g: CropGeometry, tail_px, height_ref: str,
+               median_depth: float | None = None) -> np.ndarray:
     """3 x CROP x CROP float32: intensity, height above `height_ref` (services.nets.HEIGHT_REFS),
-    the trace tail's heatmap."""
-    grey, height = frame_maps(rgb, depth, height_ref)
+    the trace tail's heatmap. Of a window of the frame, give the frame's `median_depth`."""
+    grey, height = frame_maps(rgb, depth, height_ref, median_depth)
     return crop_from_maps(grey, height, g, tail_px)
 
 

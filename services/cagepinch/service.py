@@ -15,7 +15,7 @@ from services.bus import run_service
 from services.bus.frames import FrameCache, frame_of
 from services.cagepinch import model as cagepinch_model
 from services.nets import set_threads
-from services.vision.scale import working
+from services.vision.scale import scale_factor, working_window
 
 
 class CagePinch:
@@ -27,10 +27,17 @@ class CagePinch:
 
     def __call__(self, req: m.CagePinchRequest) -> m.CagePinchResult:
         f = frame_of(req.frame, self.frames)  # worked on at the ensemble's scale, replied in the frame's pixels
-        w = working(f.image(), f.depth_m(), f.intrinsics.fx, self.ens.mm_per_px)
-        g = cagepinch_model.crop_geometry(w.box_from_frame(req.crop_box), min_size=cagepinch_model.min_crop_px(self.ens.mm_per_px))
+        rgb, depth = f.image(), f.depth_m()
+        s = scale_factor(depth, f.intrinsics.fx, self.ens.mm_per_px)
+        min_crop = cagepinch_model.min_crop_px(self.ens.mm_per_px)
+        # only the crop's window of the frame is resampled: the crop's square in frame pixels
+        gf = cagepinch_model.crop_geometry(req.crop_box, min_size=min_crop / s)
+        w = working_window(rgb, depth, f.intrinsics.fx, s, (gf.x0, gf.y0, gf.x0 + gf.size, gf.y0 + gf.size))
+        g = cagepinch_model.crop_geometry(w.box_from_frame(req.crop_box), min_size=min_crop)
         tail = w.from_frame(np.asarray(req.trace_tail, float).reshape(-1, 2))
-        x = cagepinch_model.crop_input(w.rgb, w.depth, g, tail, self.ens.height_ref)
+        valid = depth[::2, ::2]
+        median = float(np.median(valid[valid > 0])) if (valid > 0).any() else 0.0  # the whole frame's, as trained
+        x = cagepinch_model.crop_input(w.rgb, w.depth, g, tail, self.ens.height_ref, median)
         o = self.ens(x, req.members or self.members)
         cage, pinch = w.to_frame(g.to_frame(o.cage)), w.to_frame(g.to_frame(o.pinch))
         certain = o.cage_score * o.pinch_score >= self.kappa

@@ -43,6 +43,11 @@ class Detector:
             raise ValueError(f"{verifier}: the knot verifier was trained beside a detector whose height channel is "
                              f"measured from {self.verifier.height_ref!r}, but {weights} measures it from "
                              f"{model.cfg.height_ref!r}: train the verifier again with `sgtm train verifier --detector {weights}`")
+        if self.verifier is not None and self.verifier.mm_per_px != model.cfg.mm_per_px:
+            scale = lambda mm: f"{mm} mm per pixel" if mm else "the frames' own scale"  # noqa: E731
+            raise ValueError(f"{verifier}: the knot verifier was trained beside a detector that works at "
+                             f"{scale(self.verifier.mm_per_px)}, but {weights} works at {scale(model.cfg.mm_per_px)}: "
+                             f"train the verifier again with `sgtm train verifier --detector {weights}`")
 
     @torch.inference_mode()
     def _forward(self, rgb, depth) -> tuple[np.ndarray, dict]:

@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from services.detection import model as detection_model
 from services.detection import verifier
 from services.vision.boxes import iou, suppress_overlaps
+from services.nets.datasets import at_scale
 from services.detection.train import (MATCH_IOU, check_precision, isotonic, load_split, lowest_raw_at_precision, read_frame,
                                       with_step_at)
 from services.nets import set_threads
@@ -136,6 +137,8 @@ def train(data, val, detector_weights: Path, out: Path, steps: int, batch: int, 
     if not train_s or not cal_s:
         raise FileNotFoundError(f"no frames to train on ({len(train_s)}) or to calibrate on ({len(cal_s)}, {calibrate_on})")
     detector = Detector(detector_weights, verifier=None)
+    if detector.model.cfg.mm_per_px is not None:  # the frames at the detector's scale, as the service resamples them
+        train_s, cal_s = at_scale(train_s, detector.model.cfg.mm_per_px), at_scale(cal_s, detector.model.cfg.mm_per_px)
     t0 = time.time()
     tr = propose(detector, train_s, rng, JITTERS, "proposals (training)")
     cal = propose(detector, cal_s, rng, 1, "proposals (calibration)")
@@ -168,6 +171,7 @@ def train(data, val, detector_weights: Path, out: Path, steps: int, batch: int, 
     score = detection_model.Calibration({"knot": calibration})("knot", prob)
     before = detector.calib("knot", cal.raw)
     meta = {"detector": str(detector_weights), "height_ref": detector.model.cfg.height_ref,
+            "mm_per_px": detector.model.cfg.mm_per_px,
             "train_frames": len(train_s), "calibration_frames": len(cal_s),
             "train_proposals": len(tr.raw), "train_non_knots": int((~tr.knot).sum()), "steps": steps, "batch": batch,
             "seed": seed, "seconds": round(time.time() - t0), "data": data, "val": val, "calibrated_on": calibrate_on,

@@ -96,6 +96,8 @@ class Verifier:
         # it crops the detector's input, so it serves only a detector of the same height channel;
         # verifiers saved without it were trained beside detectors of "median"
         self.height_ref = self.meta.get("height_ref", "median")
+        # and of the same scale; verifiers saved without it were trained beside the first camera's, on frames as they came
+        self.mm_per_px = self.meta.get("mm_per_px")
 
     @torch.inference_mode()
     def probabilities(self, x: np.ndarray, boxes: list, raw: list[float]) -> np.ndarray:

@@ -98,15 +98,19 @@ def param_count(model: nn.Module) -> int:
 _GREY = np.full((1, 3), 1.0 / (3 * 255.0), np.float32)
 
 
-def frame_maps(rgb: np.ndarray, depth: np.ndarray, height_ref: str) -> tuple[np.ndarray, np.ndarray]:
+def frame_maps(rgb: np.ndarray, depth: np.ndarray, height_ref: str,
+               median_depth: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The frame's intensity (the mean of its channels, 0..1) and height above `height_ref`
     (see HEIGHT_REFS; in 5 cm units, 0 where depth is unknown), both float32. cv2 averages the
-    channels about 10x faster than numpy's mean over the last axis."""
+    channels about 10x faster than numpy's mean over the last axis. Maps of a window of a
+    frame take the whole frame's `median_depth` ("median" is the frame's, not the window's)."""
     if height_ref not in HEIGHT_REFS:
         raise ValueError(f"height_ref is one of {HEIGHT_REFS}, not {height_ref!r}")
     grey = cv2.transform(rgb.astype(np.float32), _GREY)
     valid = depth > 0
     ref = table_plane_depth(grey, depth) if height_ref == "table" else None
+    if ref is None and median_depth is not None:
+        ref = np.float32(median_depth)
     if ref is None:  # "median", or too little cable to fit the table by
         ref = np.float32(np.median(depth[valid])) if valid.any() else np.float32(0.0)
     height = np.where(valid, (ref - depth) / np.float32(0.05), np.float32(0.0)).astype(np.float32)

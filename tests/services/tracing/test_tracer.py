@@ -114,3 +114,20 @@ def test_tracing_service_over_the_bus_is_deterministic(scenes, router):
             assert same(a) == same(b)
     finally:
         assert stop(p) is not None
+
+
+def test_the_last_frames_maps_are_kept_for_its_next_trace(scenes):
+    """A frame traced again (the cache's same object) reuses its working frame and mask, and
+    the reply is the one a fresh trace gives; another frame gets its own."""
+    from services.tracing.service import LastFrame
+
+    tracer, last = Tracer(), LastFrame()
+    (frame, gt, _), (other, gt2, _) = scenes[0], scenes[1]
+    boxes = [k.box_px for k in gt.knot_list]
+    uv = gt.endpoints_px[0]
+    first = trace_request(tracer, _request(frame, uv, "knot", boxes), last=last)
+    maps = last.maps
+    again = trace_request(tracer, _request(frame, uv, "knot", boxes), last=last)
+    assert last.maps is maps and again == first == trace_request(tracer, _request(frame, uv, "knot", boxes))
+    trace_request(tracer, _request(other, gt2.endpoints_px[0], "endpoint", []), last=last)
+    assert last.frame is other and last.maps is not maps
