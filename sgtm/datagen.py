@@ -250,7 +250,7 @@ def render_samples(world, cam, rng, renders: int, **info) -> tuple[list[dict], o
     `reported_pose` the calibrated pose the frame carries."""
     import cv2
 
-    from services.vision.scale import WORKING_MM_PER_PX, table_mm_per_pixel, working
+    from services.vision.scale import WORKING_MM_PER_PX, scaled_intrinsics, table_mm_per_pixel, working
 
     out, lab, tr, s = [], None, None, None
     cam.use_rig(info["seed"])
@@ -260,8 +260,7 @@ def render_samples(world, cam, rng, renders: int, **info) -> tuple[list[dict], o
         render_seed = int(rng.integers(1 << 31))
         f = cam.render(seed=render_seed, world_seed=info["seed"])
         w = working(f.rgb, f.depth, f.intrinsics[0], WORKING_MM_PER_PX, s)
-        fx, fy, cx, cy = f.intrinsics
-        K = (fx * w.s, fy * w.s, (cx + 0.5) * w.s - 0.5, (cy + 0.5) * w.s - 0.5)
+        K = scaled_intrinsics(*f.intrinsics, w.s)
         height_px, width_px = w.depth.shape
         if lab is None:
             s = w.s

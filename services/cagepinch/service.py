@@ -35,8 +35,8 @@ class CagePinch:
         w = working_window(rgb, depth, f.intrinsics.fx, s, (gf.x0, gf.y0, gf.x0 + gf.size, gf.y0 + gf.size))
         g = cagepinch_model.crop_geometry(w.box_from_frame(req.crop_box), min_size=min_crop)
         tail = w.from_frame(np.asarray(req.trace_tail, float).reshape(-1, 2))
-        valid = depth[::2, ::2]
-        median = float(np.median(valid[valid > 0])) if (valid > 0).any() else 0.0  # the whole frame's, as trained
+        every2nd = depth[::2, ::2]  # the whole frame's median depth, as the ensemble was trained (not the window's)
+        median = float(np.median(every2nd[every2nd > 0])) if (every2nd > 0).any() else 0.0
         x = cagepinch_model.crop_input(w.rgb, w.depth, g, tail, self.ens.height_ref, median)
         o = self.ens(x, req.members or self.members)
         cage, pinch = w.to_frame(g.to_frame(o.cage)), w.to_frame(g.to_frame(o.pinch))

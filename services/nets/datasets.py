@@ -53,14 +53,12 @@ def read_frame(s: dict) -> tuple[np.ndarray, np.ndarray]:
     return rgb, depth
 
 
-def _scaled_uv(uv, f: float) -> list[float]:
-    return [(float(v) + 0.5) * f - 0.5 for v in uv]
-
-
 def at_scale(samples: list[dict], mm_per_px: float) -> list[dict]:
     """The frames as they are seen at the coarser scale `mm_per_px` (a detector that works
     there): each one's pixel labels restated at that scale and its frame resampled when read
     (`read_frame`). Frames already as coarse are kept as they are (nothing is upsampled)."""
+    from services.vision.scale import scaled_intrinsics, scaled_uv
+
     out = []
     for s in samples:
         f = sample_mm_per_px(s) / mm_per_px
@@ -70,16 +68,16 @@ def at_scale(samples: list[dict], mm_per_px: float) -> list[dict]:
         w, h = max(1, int(round(s["width"] * f))), max(1, int(round(s["height"] * f)))
         f = w / s["width"]  # as `working` rounds it
         t = dict(s, _resample=f, _scale=mm_per_px, width=w, height=h, mm_per_px=round(sample_mm_per_px(s) / f, 4))
-        t["endpoints"] = [dict(e, px=_scaled_uv(e["px"], f), box=_scaled_uv(e["box"], f)) for e in s["endpoints"]]
-        t["knots"] = [dict(k, box=_scaled_uv(k["box"], f),
-                           **{key: _scaled_uv(k[key], f) for key in ("cage_px", "pinch_px") if k.get(key) is not None})
+        t["endpoints"] = [dict(e, px=scaled_uv(e["px"], f).tolist(), box=scaled_uv(e["box"], f).tolist())
+                          for e in s["endpoints"]]
+        t["knots"] = [dict(k, box=scaled_uv(k["box"], f).tolist(),
+                           **{key: scaled_uv(k[key], f).tolist() for key in ("cage_px", "pinch_px") if k.get(key) is not None})
                       for k in s["knots"]]
         if "centerline" in s:
-            t["centerline"] = [_scaled_uv(uv, f) for uv in s["centerline"]]
+            t["centerline"] = scaled_uv(s["centerline"], f).tolist()
         if "crossings" in s:
-            t["crossings"] = [[i, j, _scaled_uv(uv, f)] for i, j, uv in s["crossings"]]
+            t["crossings"] = [[i, j, scaled_uv(uv, f).tolist()] for i, j, uv in s["crossings"]]
         if "intrinsics" in s:
-            fx, fy, cx, cy = s["intrinsics"]
-            t["intrinsics"] = [fx * f, fy * f, (cx + 0.5) * f - 0.5, (cy + 0.5) * f - 0.5]
+            t["intrinsics"] = scaled_intrinsics(*s["intrinsics"], f)
         out.append(t)
     return out

@@ -34,6 +34,17 @@ def table_mm_per_pixel(depth: np.ndarray, fx: float) -> float:
     return 1000.0 * (float(np.median(valid)) if len(valid) else 1.0) / float(fx)
 
 
+def scaled_uv(uv, s: float) -> np.ndarray:
+    """Pixel coordinates (..., 2, or any flat run of them) in a frame resampled by `s`: pixel
+    centres map to centres."""
+    return (np.asarray(uv, float) + 0.5) * s - 0.5
+
+
+def scaled_intrinsics(fx: float, fy: float, cx: float, cy: float, s: float) -> list[float]:
+    """The pinhole intrinsics of a frame resampled by `s`."""
+    return [float(fx * s), float(fy * s), *(float(c) for c in scaled_uv([cx, cy], s))]
+
+
 @dataclass(frozen=True)
 class Working:
     """A frame (or a window of it whose first pixel is frame pixel `origin`) at the working
@@ -50,7 +61,7 @@ class Working:
         return (np.asarray(uv, float) + 0.5) / self.s - 0.5 + self.origin
 
     def from_frame(self, uv) -> np.ndarray:
-        return (np.asarray(uv, float) - self.origin + 0.5) * self.s - 0.5
+        return scaled_uv(np.asarray(uv, float) - self.origin, self.s)
 
     def box_to_frame(self, box) -> tuple[float, float, float, float]:
         (x0, y0), (x1, y1) = self.to_frame([box[0], box[1]]), self.to_frame([box[2], box[3]])
