@@ -34,7 +34,7 @@ from schemas.messages import AnyMessage  # noqa: E402
 
 
 def verifications(path: str, topology_check: bool = False, shallow_deg: float = 0.0) -> list[dict]:
-    out, views, truth, active, frames, last = [], [], None, False, {}, None
+    out, views, truth, active, frames, last, seen = [], [], None, False, {}, None, {}
     for r in Recording(path):
         p = keys.parse(r.key)
         if p is None:
@@ -42,8 +42,11 @@ def verifications(path: str, topology_check: bool = False, shallow_deg: float = 
         x = codec.decode(r.data, AnyMessage)
         if isinstance(x, m.GroundTruth):
             truth = x
+        elif isinstance(x, m.CameraFrame) and topology_check:
+            seen = {(x.seq, x.digest): x}  # the latest frame sensing sent: what a FrameRef refers to
         elif isinstance(x, m.DetectRequest) and active and topology_check:
-            frames = {x.id: x.frame}  # only the latest view's frame is kept
+            f = x.frame if isinstance(x.frame, m.CameraFrame) else seen.get((x.frame.seq, x.frame.digest))
+            frames = {x.id: f} if f is not None else {}  # only the latest view's frame is kept
         elif isinstance(x, m.PolicyDecision):
             if x.branch == "no-knot:incremental-reidemeister":
                 active, views = True, []
@@ -62,17 +65,19 @@ def verifications(path: str, topology_check: bool = False, shallow_deg: float = 
 
 
 def traced(frame: m.CameraFrame, det: m.DetectResult, shallow_deg: float = 0.0):
-    """The policy's traced-topology check on one view, the tracer in process: its reading,
-    None when no whole-cable trace was read."""
+    """The policy's traced-topology check on one view, the tracing service's code in process
+    (at its working scale): its reading, None when no whole-cable trace was read."""
     from orchestrator import traced_topology
     from orchestrator.policy import POLICIES
+    from services.tracing.service import LastFrame, trace as service_trace
     from services.tracing.tracer import Tracer
-    from services.vision.scale import metres_per_pixel
 
-    rgb, mpp = frame.image(), metres_per_pixel(frame.depth_m(), frame.intrinsics.fx)
+    tracer, maps = Tracer(), LastFrame()
 
     def trace(start, target_box):
-        return [p.points for p in Tracer().trace(rgb, start, "cable", [tuple(target_box)], mpp).paths]
+        req = m.TraceRequest(id="", frame=frame, start=tuple(start), mode="cable",
+                             targets=[m.Box(cls="endpoint", box=tuple(target_box), score=1.0)])
+        return service_trace(tracer, req, last=maps).paths
 
     return traced_topology.of_detection(frame, det, trace, POLICIES["sgtm2"].cable_length_m, shallow_deg)
 

@@ -22,6 +22,10 @@ class PolicyConfig:
     reidemeister_lift_m: float = 0.35
     reidemeister_spread_m: float = 0.9
     reidemeister_layout: bool = True  # SGTM 2.0's wide U lay-out after the lift (SGTM 1.0: none)
+    # the lay-out's ends stay this far inside the camera's view (the spread narrowed to it):
+    # a view of the laid-out cable with an end outside it can prove nothing (the PhoXi sees
+    # x from -0.52 to 0.43 m, the 0.9 m spread lays the right end at 0.45 m); 0: the spread as set
+    layout_view_margin_m: float = 0.08
     # Termination needs recall where acting needs precision. SGTM 2.0 combines its views of
     # the incremental Reidemeister move as independent looks at one topology: with p_i the
     # highest calibrated knot score of view i (boxes down to `view_floor`), P(knot) =
@@ -84,7 +88,7 @@ POLICIES: dict[str, PolicyConfig] = {
     "sgtm1": Sgtm1Config(name="sgtm1", reidemeister_on_trace_uncertainty=False, partial_dilation=False,
                          intermediate_views=False, view_floor=None, traced_topology=False, unproven_reverifications=0,
                          edge_pulls_before_verifying=0, reidemeister_lift_m=0.02, reidemeister_layout=False,
-                         loop_repeats=0),  # its own answer to no progress is shaking
+                         layout_view_margin_m=0.0, loop_repeats=0),  # its own answer to no progress is shaking
 }
 
 

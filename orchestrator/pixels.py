@@ -161,6 +161,26 @@ def boundary_points(frame: m.CameraFrame, band_m: float = 0.04) -> tuple[np.ndar
     return px[keep], W[keep]
 
 
+def on_table_plane(frame: m.CameraFrame, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """World points (K x 3) where the rays of pixels (u, v) meet the table top's plane (z = 0),
+    by the frame's camera pose alone: also where the depth has holes."""
+    K, T = frame.intrinsics, np.asarray(frame.camera_pose, float)
+    rays = np.stack([(u - K.cx) / K.fx, (v - K.cy) / K.fy, np.ones_like(u, float)], -1) @ T[:3, :3].T
+    t = -T[2, 3] / rays[:, 2]
+    return T[:3, 3] + t[:, None] * rays
+
+
+def view_x_range(frame: m.CameraFrame, y_lo: float, y_hi: float) -> tuple[float, float]:
+    """The x range of the table that the frame sees along every line y in [y_lo, y_hi]:
+    (greatest x of its left border there, least x of its right border)."""
+    h, w = frame.depth.shape[:2]
+    v = np.arange(h, dtype=float)
+    left, right = on_table_plane(frame, np.zeros(h), v), on_table_plane(frame, np.full(h, w - 1.0), v)
+    lo = max((float(p[0]) for p in left if y_lo <= p[1] <= y_hi), default=-np.inf)
+    hi = min((float(p[0]) for p in right if y_lo <= p[1] <= y_hi), default=np.inf)
+    return lo, hi
+
+
 def pull_toward_centre(grasp: np.ndarray, centre: np.ndarray, distance: float) -> tuple[str, np.ndarray] | None:
     """An arm and a target that move `grasp` up to `distance` toward `centre` (shortened until
     one arm reaches both, also lifted 5 cm for the carry); None when no arm can."""

@@ -27,7 +27,7 @@ from orchestrator.progress import SAME_IOU, LoopGuard
 from orchestrator.config import POLICIES, PolicyConfig  # noqa: F401 (POLICIES: the policies by name)
 from schemas import messages as m
 from services.vision.boxes import iou
-from services.robot import MAX_SEPARATION, MIN_LIFT_Z, WORKSPACE_CENTRE, pairing_reaches, reachable
+from services.robot import LAYOUT_Y, MAX_SEPARATION, MIN_LIFT_Z, WORKSPACE_CENTRE, pairing_reaches, reachable
 
 TAIL_POINTS = 12  # trace points handed to the cage-pinch network (the segment entering the knot)
 SNAP_MM = 15.0  # grasp pixels move onto the nearest cable pixel this close (at the table)
@@ -35,6 +35,12 @@ PULL_IN_RADIUS_M = 0.12  # an end no arm can lift is pulled in by the cable this
 EDGE_TOUCH_M = 0.01  # cable this close to the table's edge, in the image, goes over it
 SPREAD_RADIUS_M = 0.40  # a heap is spread outward no farther than this from the workspace centre
 KNOT_EXPOSE_CENTRE = np.array([0.0, -0.05, 0.0])  # where a knot out of reach is dragged: the bimanual middle
+# two endpoint grasps nearer than this hold one strand (the ends lie together, and both traces
+# down the cable came to one point): spread apart, one gripper slides and the pull drags the
+# rest of the cable off the table (a rollout's end went over the far edge to the floor)
+GRASP_GAP_M = 0.08
+SEPARATE_PULL_M = 0.25  # ends lying together: one is first dragged this far from the other
+MIN_SPREAD_M = 0.30  # a Reidemeister move narrowed to the camera's view spreads the ends no less than this
 
 
 class Cell(Protocol):
@@ -54,6 +60,13 @@ class StepOutcome:
     decision: m.PolicyDecision
     done: bool = False
     primitives: list[str] = field(default_factory=list)  # the command types executed
+
+
+class EndsTogether(Exception):
+    """The two endpoint grasps lie too close together to be two arms' grasps."""
+
+    def __init__(self, gap_m: float):
+        super().__init__(f"the endpoint grasps lie {100 * gap_m:.0f} cm apart (under {100 * GRASP_GAP_M:.0f} cm)")
 
 
 class GraspUnusable(Exception):
@@ -237,13 +250,17 @@ class Policy:
 
     def _endpoint_grasps(self, frame, ends, lift_z: float = MIN_LIFT_Z) -> tuple[np.ndarray, np.ndarray]:
         """Grasp points slightly down the cable from each endpoint (endpoint-mode traces),
-        left arm for the left one. Raises GraspUnusable when an arm cannot reach its point, or
-        cannot lift it as a Reidemeister move must (the motion service would refuse the move)."""
+        left arm for the left one. Raises EndsTogether when the two lie within GRASP_GAP_M (one
+        strand), GraspUnusable when an arm cannot reach its point, or cannot lift it as a
+        Reidemeister move must (the motion service would refuse the move)."""
         pts = []
         for e in ends:
             t = self.cell.trace(frame, centre(e.box), "endpoint", [])
             uv = t.paths[t.best][-1] if t.paths and t.best >= 0 else centre(e.box)
             pts.append(np.array(pixels.grasp_point(frame, uv, snap_radius_px(frame))))
+        gap = float(np.linalg.norm(pts[0][:2] - pts[1][:2]))
+        if gap < GRASP_GAP_M:
+            raise EndsTogether(gap)
         left, right = sorted(pts, key=lambda p: p[0])
         for arm, p in (("left", left), ("right", right)):
             if not reachable(arm, p):
@@ -258,10 +275,24 @@ class Policy:
             g = self._endpoint_grasps(frame, ends, lift_z=min(MIN_LIFT_Z, self.cfg.reidemeister_lift_m))
         except GraspUnusable as e:
             return self._pull_in(frame, f"{branch.split(':')[0]}:endpoint-{e.why}:exposure", e, detail, **unc)
+        except EndsTogether as e:
+            return self._act(f"{branch.split(':')[0]}:ends-together:exposure", self._separate_ends(frame, ends),
+                             f"{detail}; {e}", **unc)
         cmd = m.ReidemeisterMove(id="", left_grasp=tuple(g[0]), right_grasp=tuple(g[1]),
-                                 lift_m=self.cfg.reidemeister_lift_m, spread_m=self.cfg.reidemeister_spread_m,
+                                 lift_m=self.cfg.reidemeister_lift_m, spread_m=self._spread(frame),
                                  layout=self.cfg.reidemeister_layout)
         return self._act(branch, cmd, detail, **unc)
+
+    def _spread(self, frame) -> float:
+        """The Reidemeister move's spread: the setting's, narrowed so that the laid-out ends (at
+        x = -spread/2 and +spread/2, between the workspace centre's line and LAYOUT_Y) stay
+        `layout_view_margin_m` inside the camera's view, where the views after it see them."""
+        s = self.cfg.reidemeister_spread_m
+        if self.cfg.layout_view_margin_m <= 0:
+            return s
+        lo, hi = pixels.view_x_range(frame, float(WORKSPACE_CENTRE[1]), LAYOUT_Y)
+        half = min(s / 2, -lo - self.cfg.layout_view_margin_m, hi - self.cfg.layout_view_margin_m)
+        return round(min(s, max(2 * half, MIN_SPREAD_M)), 3)
 
     def _pull_in(self, frame, branch, e: GraspUnusable, detail, **unc) -> StepOutcome:
         """An endpoint's grasp beyond or at the edge of its arm's reach: pull the cable there
@@ -291,14 +322,16 @@ class Policy:
             g = self._endpoint_grasps(frame, ends)
         except GraspUnusable as e:
             return self._pull_in(frame, f"no-knot:endpoint-{e.why}:exposure", e, seen)
-        n = self.cfg.n_stages
+        except EndsTogether as e:
+            return self._act("no-knot:ends-together:exposure", self._separate_ends(frame, ends), f"{seen}; {e}")
+        n, spread = self.cfg.n_stages, self._spread(frame)
         d = self._decide("no-knot:incremental-reidemeister", "IncrementalReidemeisterStage/1", seen)
         out = StepOutcome(d)
         views, last = [], None
         for s in range(n):
             r = self.cell.move(m.IncrementalReidemeisterStage(
                 id="", left_grasp=tuple(g[0]), right_grasp=tuple(g[1]), stage=s, n_stages=n,
-                lift_m=self.cfg.reidemeister_lift_m, spread_m=self.cfg.reidemeister_spread_m))
+                lift_m=self.cfg.reidemeister_lift_m, spread_m=spread))
             if r.status != "ok":
                 out.decision = replace(d, detail=f"{seen}; stage {s}: {r.reason}")
                 return out
@@ -400,6 +433,27 @@ class Policy:
             if plan:
                 return _exposure(g, plan)
         return None
+
+    def _separate_ends(self, frame, ends) -> m.Exposure | None:
+        """Two endpoints lying together: drag one by its end SEPARATE_PULL_M away from the
+        other (from the cable's middle, when they lie on each other), else toward the
+        workspace centre, staying well on the table; the spread exposure when no arm can."""
+        tips = [np.array(pixels.grasp_point(frame, centre(e.box), snap_radius_px(frame))) for e in ends]
+        _, W = pixels.cable_world_points(frame)
+        middle = np.median(W[:, :2], axis=0) if len(W) else WORKSPACE_CENTRE[:2]
+        for i in np.argsort([np.linalg.norm(t[:2] - WORKSPACE_CENTRE[:2]) for t in tips]):
+            tip, other = tips[i], tips[1 - i]
+            away = tip[:2] - (other[:2] if np.linalg.norm(tip[:2] - other[:2]) >= 0.02 else middle)
+            for d in (away, WORKSPACE_CENTRE[:2] - tip[:2]):
+                if np.linalg.norm(d) < 1e-6:
+                    continue
+                t = tip[:2] + SEPARATE_PULL_M * d / np.linalg.norm(d)
+                if np.linalg.norm(t - WORKSPACE_CENTRE[:2]) > SPREAD_RADIUS_M:
+                    continue
+                plan = pixels.pull_toward_centre(tip, np.array([*t, 0.0]), SEPARATE_PULL_M)
+                if plan:
+                    return _exposure(tip, plan)
+        return self._spread_exposure(frame, self._rng())
 
     def _knot_exposure(self, frame, knot: m.Box) -> m.Exposure | None:
         """A knot out of reach: grasp the reachable cable nearest the knot, outside its box,

@@ -25,7 +25,7 @@ import numpy as np
 
 from orchestrator import pixels
 from orchestrator.config import Sgtm1Config
-from orchestrator.policy import TAIL_POINTS, WORKSPACE_CENTRE, GraspUnusable, Policy, StepOutcome, centre, snap_radius_px
+from orchestrator.policy import TAIL_POINTS, WORKSPACE_CENTRE, EndsTogether, GraspUnusable, Policy, StepOutcome, centre, snap_radius_px
 from schemas import messages as m
 from services.robot import MAX_SEPARATION, pairing_reaches, reachable_any
 
@@ -120,6 +120,8 @@ class Sgtm1Policy(Policy):
             grasps = self._endpoint_grasps(frame, ends, lift_z=TRACE_LIFT_Z)
         except GraspUnusable as e:
             return self._pull_in(frame, f"no-knot:endpoint-{e.why}:exposure", e, seen)
+        except EndsTogether as e:
+            return self._act("no-knot:ends-together:exposure", self._separate_ends(frame, ends), f"{seen}; {e}")
         tried = []
         for end, other in ((ends[0], ends[1]), (ends[1], ends[0])):
             hold = min(grasps, key=lambda g: float(np.linalg.norm(g[:2] - pixels.deproject(frame, centre(end.box))[:2])))

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from schemas import messages as m
-from services.robot import ARM_Z_MAX, DEFAULT_SPEED, MAX_SEPARATION, MIN_LIFT_Z, WORKSPACE_CENTRE, in_workspace, \
+from services.robot import ARM_Z_MAX, DEFAULT_SPEED, LAYOUT_Y, MAX_SEPARATION, MIN_LIFT_Z, WORKSPACE_CENTRE, in_workspace, \
     reachable, safety
 from services.world.world import Halted, Unreachable, World
 
@@ -187,7 +187,7 @@ def reidemeister_path(left, right, lift: float, spread: float, layout: bool = Tr
         half -= 0.01  # as wide as the arms allow
     rise = {"left": _highest_reachable("left", l, z), "right": _highest_reachable("right", r, z)}
     out_ = {"left": np.array([-half, yc, z]), "right": np.array([half, yc, z])}
-    yl = 0.2
+    yl = LAYOUT_Y
     while yl > yc and not (reachable("left", np.array([-half, yl, LAYOUT_Z])) and reachable("right", np.array([half, yl, LAYOUT_Z]))):
         yl -= 0.02
     lay = {"left": np.array([-half, yl, LAYOUT_Z]), "right": np.array([half, yl, LAYOUT_Z])}

@@ -18,6 +18,7 @@ ARM_REACH = 0.56
 ARM_Z_MAX = 0.45            # highest gripper position above the table top
 ARM_Z_MIN = 0.0             # lowest (the fingertips touch the foam)
 WORKSPACE_CENTRE = np.array([0.0, 0.05, 0.0])  # in front of the robot, both arms reach it
+LAYOUT_Y = 0.20             # a Reidemeister lay-out lets the ends go on this line (nearer, where the arms do not reach it)
 MAX_SEPARATION = 1.05       # the grippers cannot be farther apart than this (two 0.56 m arms)
 MIN_LIFT_Z = 0.07           # a Reidemeister move lifts each grasp at least this high, or is refused
 # where the grippers wait: over the table's near edge, where the real cell's camera sees them

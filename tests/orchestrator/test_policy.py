@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from msgspec.structs import replace
 
+from orchestrator import pixels
 from orchestrator.policy import POLICIES, Policy
 from schemas import Array
 from schemas import messages as m
@@ -400,3 +401,38 @@ def test_an_end_its_arm_cannot_use_is_pulled_in_by_the_cable_near_it(end, why, s
         g, t = np.array(cmd.grasp), np.array(cmd.target)
         assert np.linalg.norm(g[:2] - np.array(end)) < 0.12  # by the cable near that end, toward the middle
         assert np.linalg.norm(t[:2] - [0.0, 0.05]) < np.linalg.norm(g[:2] - [0.0, 0.05]) - 0.2
+
+
+def test_ends_lying_together_are_dragged_apart_before_both_arms_take_one_strand():
+    # both ends 1.4 cm apart: the traces down the cable from them end at one point, and a
+    # Reidemeister move would take one strand with both arms (a rollout's cable fell off the table)
+    a, b = (0.10, 0.05), (0.11, 0.06)
+    loop = [a, (-0.2, 0.12), (-0.2, -0.12), b]
+    ends = [box_at(*a, "endpoint"), box_at(*b, "endpoint")]
+    for policy in ("sgtm2", "sgtm1"):
+        cell = ScriptedCell(synthetic_frame(loop), [ends])
+        out = step(cell, policy)
+        assert out.decision.branch == "no-knot:ends-together:exposure", policy
+        assert "the endpoint grasps lie 1 cm apart" in out.decision.detail
+        (cmd,) = cell.commands
+        g, t = np.array(cmd.grasp), np.array(cmd.target)
+        assert min(np.linalg.norm(g[:2] - np.array(p)) for p in (a, b)) < 0.02  # by one end itself
+        assert min(np.linalg.norm(t[:2] - np.array(p)) for p in (a, b)) > 0.2  # dragged away from both
+        assert reachable(cmd.arm, g) and reachable(cmd.arm, t)
+
+
+def test_the_lay_out_is_narrowed_to_keep_its_ends_in_the_cameras_view():
+    # the synthetic camera, straight down from 1.2 m: 640 px at f 500 see x within +-0.768 m,
+    # wide enough for the 0.9 m spread; at f 1000, +-0.384 m: the ends go 0.08 m inside that
+    wide = synthetic_frame(CABLE)
+    lo, hi = pixels.view_x_range(wide, 0.05, 0.2)
+    assert lo == pytest.approx(-0.768, abs=0.003) and hi == pytest.approx(0.766, abs=0.003)
+    narrow = replace(wide, intrinsics=replace(wide.intrinsics, fx=1000.0, fy=1000.0))
+    pol = Policy(None, POLICIES["sgtm2"], seed=1_000_000)
+    assert pol._spread(wide) == 0.9
+    assert pol._spread(narrow) == pytest.approx(2 * (0.3835 - 0.08), abs=0.003)
+    assert Policy(None, POLICIES["sgtm1"], seed=1_000_000)._spread(narrow) == 0.9  # SGTM 1.0: as set
+    ends = [LEFT_END, RIGHT_END]
+    cell = ScriptedCell(wide, [ends, [], [], [], ends], traces=whole_cable_traces())
+    Policy(cell, READ, seed=1_000_000).step(0)
+    assert {c.spread_m for c in cell.commands} == {0.9}
