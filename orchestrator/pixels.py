@@ -139,10 +139,29 @@ def edge_points(frame: m.CameraFrame, band_m: float = 0.04) -> tuple[np.ndarray,
     return px[keep], W[keep]
 
 
-def boundary_points(frame: m.CameraFrame, band_m: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
+def _stretches_near(px, W, sel, points, radius_m: float, h: int, w: int) -> np.ndarray:
+    """Which of the selected cable pixels `sel` belong to a stretch of them (connected in the
+    image) that comes within `radius_m` of one of the world `points`."""
+    mask = np.zeros((h, w), np.uint8)
+    uv = px[sel].astype(int)
+    mask[uv[:, 1], uv[:, 0]] = 1
+    _, lab = cv2.connectedComponents(cv2.dilate(mask, np.ones((5, 5), np.uint8)), connectivity=8)
+    labels = lab[uv[:, 1], uv[:, 0]]
+    near = np.zeros(len(uv), bool)
+    for c in points:
+        near |= np.linalg.norm(W[sel][:, :2] - np.asarray(c)[:2], axis=1) <= radius_m
+    out = np.zeros(len(px), bool)
+    out[np.nonzero(sel)[0]] = np.isin(labels, labels[near])
+    return out
+
+
+def boundary_points(frame: m.CameraFrame, band_m: float = 0.04, clear=(), clear_m: float = 0.0
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """Cable pixels within reach that lie within `band_m` of cable out of reach or of the
     image border: where the cable leaves the reachable workspace, in the image. (Cable
-    hanging over the table's edge lies below the table top: it counts as out of reach.)"""
+    hanging over the table's edge lies below the table top: it counts as out of reach.)
+    Cable out of reach that comes within `clear_m` of a world point of `clear` (an endpoint
+    seen there: nothing lies beyond it), and all of that stretch, does not count."""
     px, W = cable_world_points(frame)
     if len(px) == 0:
         return px, W
@@ -150,6 +169,8 @@ def boundary_points(frame: m.CameraFrame, band_m: float = 0.04) -> tuple[np.ndar
     h, w = frame.depth.shape
     border = (px[:, 0] < 6) | (px[:, 1] < 6) | (px[:, 0] > w - 7) | (px[:, 1] > h - 7)
     out = ~inside | border
+    if len(clear) and out.any():
+        out &= ~_stretches_near(px, W, out, clear, clear_m, h, w)
     if not out.any():
         return px[:0], W[:0]
     cand = np.nonzero(inside & ~border)[0]

@@ -34,12 +34,17 @@ SNAP_MM = 15.0  # grasp pixels move onto the nearest cable pixel this close (at 
 PULL_IN_RADIUS_M = 0.12  # an end no arm can lift is pulled in by the cable this close to it
 EDGE_TOUCH_M = 0.01  # cable this close to the table's edge, in the image, goes over it
 SPREAD_RADIUS_M = 0.40  # a heap is spread outward no farther than this from the workspace centre
+HEAP_RADIUS_M = 0.25  # a heap's rim is sought within this of the cable's median point
+MIN_SPREAD_PULL_M = 0.15  # a rim is pulled outward at least this far, else another rim point (or in to the centre)
 KNOT_EXPOSE_CENTRE = np.array([0.0, -0.05, 0.0])  # where a knot out of reach is dragged: the bimanual middle
 # two endpoint grasps nearer than this hold one strand (the ends lie together, and both traces
 # down the cable came to one point): spread apart, one gripper slides and the pull drags the
 # rest of the cable off the table (a rollout's end went over the far edge to the floor)
 GRASP_GAP_M = 0.08
 SEPARATE_PULL_M = 0.25  # ends lying together: one is first dragged this far from the other
+# cable this near an endpoint seen is not where the one hidden is: pulling it in moves the seen
+# end (a rollout pulled at the end it saw, at the image's top, 15 times while the other lay in a heap)
+END_CLEAR_M = 0.15
 MIN_SPREAD_M = 0.30  # a Reidemeister move narrowed to the camera's view spreads the ends no less than this
 
 
@@ -147,7 +152,7 @@ class Policy:
         if not ends:
             return self._expose(frame, "no-endpoint:exposure", seen)
         if len(ends) < 2 and not knots:
-            return self._expose(frame, "one-endpoint-no-knot:exposure", seen)
+            return self._expose(frame, "one-endpoint-no-knot:exposure", seen, ends)
         if not knots:
             return self._verify(frame, ends, seen)
         return self._untangle(frame, ends, knots, possible, seen)
@@ -190,7 +195,8 @@ class Policy:
             return self._reidemeister(frame, ends, "trace-uncertain:reidemeister", f"{seen}; traces {statuses}",
                                       trace="TRACE_UNCERTAIN")
         else:
-            return self._expose(frame, "trace-uncertain:exposure", f"{seen}; traces {statuses}", trace="TRACE_UNCERTAIN")
+            return self._expose(frame, "trace-uncertain:exposure", f"{seen}; traces {statuses}", ends,
+                                trace="TRACE_UNCERTAIN")
         knot = knots[t.target]
         tail = t.paths[t.best][-TAIL_POINTS:]
         cp = self.cell.cagepinch(frame, knot.box, tail, self.cfg.cagepinch_members)
@@ -384,19 +390,26 @@ class Policy:
     def _rng(self) -> np.random.Generator:
         return np.random.default_rng([self.seed, self._k, 7])
 
-    def _expose(self, frame, branch, detail, **unc) -> StepOutcome:
-        return self._act(branch, self._boundary_exposure(frame), detail, **unc)
+    def _expose(self, frame, branch, detail, ends=(), **unc) -> StepOutcome:
+        """An exposure to find the endpoints not seen: the cable leaving the workspace is
+        pulled in, but not by the stretches within END_CLEAR_M of the endpoints `ends` seen."""
+        seen = [pixels.deproject(frame, centre(e.box)) for e in ends]
+        return self._act(branch, self._boundary_exposure(frame, seen), detail, **unc)
 
-    def _boundary_exposure(self, frame) -> m.Exposure | None:
+    def _boundary_exposure(self, frame, clear=()) -> m.Exposure | None:
         """Pull a segment of cable that leaves the reachable workspace in the image, sampled
         at random (seeded), toward the centre. Cable that went over the table's edge is
         pulled first, and far (`edge_pull_m`, through the centre): the weight of what hangs
-        drags a shorter pull back over the edge once the gripper lets go. With nothing
+        drags a shorter pull back over the edge once the gripper lets go. Cable within
+        END_CLEAR_M of the world points `clear` (endpoints seen) is left alone. With nothing
         leaving (or none an arm can pull), the heap is spread instead."""
         rng = self._rng()
+        leaving = lambda f: pixels.boundary_points(f, clear=clear, clear_m=END_CLEAR_M)  # noqa: E731
         for points, pull, beyond in ((pixels.edge_points, self.cfg.edge_pull_m, True),
-                                     (pixels.boundary_points, self.cfg.exposure_pull_m, False)):
+                                     (leaving, self.cfg.exposure_pull_m, False)):
             _, W = points(frame)
+            for c in clear:
+                W = W[np.linalg.norm(W[:, :2] - c[:2], axis=1) > END_CLEAR_M]
             if len(W) == 0:
                 continue
             for g in W[rng.permutation(len(W))[:20]]:
@@ -407,22 +420,30 @@ class Policy:
                 plan = pixels.pull_toward_centre(g, towards, pull)
                 if plan:
                     return _exposure(g, plan)
-        return self._spread_exposure(frame, rng)
+        return self._spread_exposure(frame, rng, clear)
 
-    def _spread_exposure(self, frame, rng: np.random.Generator) -> m.Exposure | None:
+    def _spread_exposure(self, frame, rng: np.random.Generator, clear=()) -> m.Exposure | None:
         """All the cable on the table, its ends hidden in it: pull a strand on the rim of the
-        heap outward, away from its middle, staying well on the table; a rim out at the side
-        (nowhere farther to go) is pulled in instead."""
+        heap (within HEAP_RADIUS_M of the cable's median point) outward, away from its middle,
+        staying well on the table; a rim out at the side (nowhere farther to go) is pulled in
+        instead. Not within END_CLEAR_M of `clear`."""
         _, W = pixels.cable_world_points(frame)
         W = W[pixels.within_reach(W)] if len(W) else W
         if len(W) == 0:
             return None
         middle = np.median(W[:, :2], axis=0)
+        for c in clear:
+            W = W[np.linalg.norm(W[:, :2] - c[:2], axis=1) > END_CLEAR_M]
+        if len(W) == 0:
+            return None
         dist = np.linalg.norm(W[:, :2] - middle, axis=1)
+        heap = dist <= HEAP_RADIUS_M  # the heap, not a strand that leads away from it
+        if heap.any():
+            W, dist = W[heap], dist[heap]
         rim = W[dist >= np.quantile(dist, 0.9)]
         for g in rim[rng.permutation(len(rim))[:20]]:
             out = (g[:2] - middle) / max(float(np.linalg.norm(g[:2] - middle)), 1e-6)
-            for f in np.linspace(self.cfg.exposure_pull_m, 0.05, 6):
+            for f in np.linspace(self.cfg.exposure_pull_m, MIN_SPREAD_PULL_M, 4):  # a shorter pull spreads nothing
                 t = g[:2] + f * out
                 if np.linalg.norm(t - WORKSPACE_CENTRE[:2]) <= SPREAD_RADIUS_M:
                     plan = pixels.pull_toward_centre(g, np.array([*t, 0.0]), f)

@@ -436,3 +436,19 @@ def test_the_lay_out_is_narrowed_to_keep_its_ends_in_the_cameras_view():
     cell = ScriptedCell(wide, [ends, [], [], [], ends], traces=whole_cable_traces())
     Policy(cell, READ, seed=1_000_000).step(0)
     assert {c.spread_m for c in cell.commands} == {0.9}
+
+
+def test_an_exposure_for_the_hidden_end_leaves_the_seen_end_alone():
+    # one end seen where the cable leaves the arms' reach (the only cable leaving it), the other
+    # hidden in a heap: pulling the cable by the seen end only moves it; the heap is spread
+    a = np.linspace(0, 4 * np.pi, 60)
+    heap = [(-0.15 + 0.06 * np.cos(t), 0.05 + 0.06 * np.sin(t)) for t in a]
+    cable = [(0.78, 0.15), (0.4, 0.1), *heap]
+    end = box_at(0.7, 0.15, "endpoint")
+    cell = ScriptedCell(synthetic_frame(cable), [[end]])
+    assert step(cell).decision.branch == "one-endpoint-no-knot:exposure"
+    (cmd,) = cell.commands
+    g, t = np.array(cmd.grasp), np.array(cmd.target)
+    assert np.linalg.norm(g[:2] - [0.7, 0.15]) > 0.15
+    assert np.linalg.norm(g[:2] - [-0.15, 0.05]) < 0.1  # on the heap
+    assert np.linalg.norm(t[:2] - [-0.15, 0.05]) > np.linalg.norm(g[:2] - [-0.15, 0.05]) + 0.1  # spread outward
