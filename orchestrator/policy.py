@@ -319,7 +319,9 @@ class Policy:
     def _verify(self, frame, ends, seen) -> StepOutcome:
         """The incremental Reidemeister move: the cable is looked at between stages (SGTM 2.0)
         and after the lay-out; DONE only if no view shows a knot (and, for SGTM 2.0, the
-        traced topology proves there is none, or has failed to twice in a row)."""
+        traced topology proves there is none, or has failed to twice in a row), or, for SGTM
+        2.0, if the traced topology proves there is none whatever the views
+        (`proof_overrides_views`)."""
         if self.edge_pulls < self.cfg.edge_pulls_before_verifying and len(pixels.edge_points(frame, EDGE_TOUCH_M)[1]):
             self.edge_pulls += 1
             return self._expose(frame, "no-knot:cable-over-edge:exposure", seen)
@@ -352,15 +354,16 @@ class Policy:
         else:
             p_knot = 1.0 - float(np.prod([1.0 - v for v in views]))
         scores = ", ".join(f"{v:.2f}" for v in views)
-        if p_knot >= self.cfg.done_below:
+        topo = self._traced_topology(*last) if self.cfg.traced_topology else None
+        traced = (f"; {topo.summary}" if topo else "; no whole-cable trace") if self.cfg.traced_topology else ""
+        if p_knot >= self.cfg.done_below and not (self.cfg.proof_overrides_views and topo and topo.proves_unknotted):
             self.doubt, self.unproven = True, 0
             obs = f"P(knot) {p_knot:.2f} from {len(views)} view(s) (max knot scores {scores})"
             out.decision = self._decide("no-knot:incremental-reidemeister:knot-seen", "", obs, observation=obs)
             return out
-        obs = f"P(knot) {p_knot:.2f} < {self.cfg.done_below} over {len(views)} view(s) (max knot scores {scores})"
+        rel = "<" if p_knot < self.cfg.done_below else ">="
+        obs = f"P(knot) {p_knot:.2f} {rel} {self.cfg.done_below} over {len(views)} view(s) (max knot scores {scores}){traced}"
         if self.cfg.traced_topology:
-            topo = self._traced_topology(*last)
-            obs += f"; {topo.summary}" if topo else "; no whole-cable trace"
             if topo and topo.knots:
                 self.traced_boxes, self.unproven = topo.knot_boxes, 0
                 out.decision = self._decide("no-knot:incremental-reidemeister:knot-traced", "", obs, observation=obs)

@@ -218,10 +218,10 @@ def test_cable_over_the_table_edge_is_pulled_back_before_verifying():
 
 
 def test_views_combine_into_the_probability_of_a_knot():
-    def verify(scores):
+    def verify(scores, cfg=dataclasses.replace(READ, proof_overrides_views=False)):
         views = [[LEFT_END, RIGHT_END] + ([box_at(0.0, 0.05, "knot", 20, score=x)] if x else []) for x in scores]
         cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END], *views], traces=whole_cable_traces())
-        return Policy(cell, READ, seed=1_000_000), cell
+        return Policy(cell, cfg, seed=1_000_000), cell
 
     pol, cell = verify([0.0, 0.3, 0.0, 0.0])  # P(knot) 0.3: sure enough
     assert pol.step(0).done
@@ -236,6 +236,12 @@ def test_views_combine_into_the_probability_of_a_knot():
     out = pol.step(1)
     assert out.decision.branch == "certain:cage-pinch"
     assert cell.detect_thresholds[-2:] == [None, 0.1]
+    # the whole-cable trace proves the laid-out cable unknotted: DONE over the doubting views
+    pol, cell = verify([0.22, 0.22, 0.22, 0.5], READ)
+    out = pol.step(0)
+    assert out.done and out.decision.branch == "no-knot:done"
+    assert "P(knot) 0.76 >= 0.5" in out.decision.uncertainty.observation
+    assert "traced topology: 0 knot(s)" in out.decision.uncertainty.observation
 
 
 def test_after_an_unproven_verification_a_knot_below_the_threshold_is_acted_on():
