@@ -48,8 +48,8 @@ class PolicyConfig:
     unproven_reverifications: int = 2
     # a whole-cable trace that proves the laid-out cable unknotted says DONE even over views
     # that doubt it: at the PhoXi the views score untangled curls and crossings 0.5-0.99 (on 8
-    # calibration rollouts, docs/policy.md, the trace proved 8 of 29 untangled verifications,
-    # 5 of them over doubting views, and none of the 61 knotted ones)
+    # calibration rollouts, docs/policy.md, the trace proved 8 of 24 untangled verifications,
+    # 5 of them over doubting views, and none of the 63 knotted ones)
     proof_overrides_views: bool = True
     # before verifying, cable that went over the table's edge (a knot may hang there, out of
     # view) is pulled back, up to this many times in a row
