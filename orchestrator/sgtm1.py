@@ -25,7 +25,8 @@ import numpy as np
 
 from orchestrator import pixels
 from orchestrator.config import Sgtm1Config
-from orchestrator.policy import TAIL_POINTS, WORKSPACE_CENTRE, EndsTogether, GraspUnusable, Policy, StepOutcome, centre, snap_radius_px
+from orchestrator.policy import (TAIL_POINTS, WORKSPACE_CENTRE, EndsTogether, GraspUnusable, Policy, StepOutcome, centre,
+                                 snap_radius_px)
 from schemas import messages as m
 from services.robot import MAX_SEPARATION, pairing_reaches, reachable_any
 
