@@ -10,8 +10,9 @@ per spread: a number (metres), or `view`, the policy's own (its spread narrowed 
 view, orchestrator/policy.py `_spread`). Each stage's view is rendered as the sensing service
 renders it and the policy's checks run in process: the detector (the highest knot score of
 each view down to the views' floor, their P(knot); both endpoints boxed at the operating
-threshold in the last view, the laid-out cable), and on the last view the traced topology (a whole-cable trace read; whether it proves the cable unknotted or
-finds a knot) against the world's truth. Prints a table a spread.
+threshold in the last view, the laid-out cable), and on the last view the traced topology
+(`bench/verify_views.py`'s check: a whole-cable trace read; whether it proves the cable
+unknotted or finds a knot) against the world's truth. Prints a table a spread.
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
+from bench.verify_views import traced  # noqa: E402
 from replay.reader import Recording  # noqa: E402
 from schemas import codec, keys  # noqa: E402
 from schemas import messages as m  # noqa: E402
@@ -57,13 +59,12 @@ class Checker:
 
     def __init__(self):
         from services.detection.detector import Detector
-        from services.tracing.tracer import Tracer
         from services.world.camera import Camera
         from services.world.world import World
 
         self.world = World()
         self.camera = Camera(self.world, kind="phoxi")
-        self.detector, self.tracer = Detector(), Tracer()
+        self.detector = Detector()
 
     def frame(self, seed: int, render_seed: int) -> m.CameraFrame:
         from services.sensing.frames import frame_message
@@ -72,10 +73,8 @@ class Checker:
         return frame_message(1, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "mujoco")
 
     def run(self, seed: int, state: m.SimState, cmd: m.IncrementalReidemeisterStage, spread: str) -> dict:
-        from orchestrator import traced_topology
-        from orchestrator.policy import POLICIES, Policy
+        from orchestrator.policy import POLICIES, Policy, knot_probability
         from services.motion import primitives
-        from services.tracing.service import LastFrame, trace as service_trace
         from services.world.truth import analyse
 
         cfg = POLICIES["sgtm2"]
@@ -96,17 +95,10 @@ class Checker:
         ends = [b for b in boxes if b.cls == "endpoint" and b.score >= self.detector.threshold]
         # the policy's last view: every box down to the views' floor (its two best endpoints are traced between)
         det = m.DetectResult(id="", frame_seq=view.seq, boxes=boxes, threshold=cfg.view_floor)
-        last = LastFrame()
-
-        def trace(start, target_box):
-            req = m.TraceRequest(id="", frame=view, start=tuple(start), mode="cable",
-                                 targets=[m.Box(cls="endpoint", box=tuple(target_box), score=1.0)])
-            return service_trace(self.tracer, req, last=last).paths
-
-        topo = traced_topology.of_detection(view, det, trace, cfg.cable_length_m, cfg.shallow_crossing_deg)
+        topo = traced(view, det, cfg.shallow_crossing_deg)  # as bench/verify_views.py checks a recorded view
         truth = analyse(self.world.cable_points())
         return {"spread": s, "knots": int(truth.knots), "ends_seen": len(ends), "views": views,
-                "p_knot": 1.0 - float(np.prod([1.0 - v for v in views])), "knot_score": views[-1],
+                "p_knot": knot_probability(views), "knot_score": views[-1],
                 "read": topo is not None, "proves": bool(topo and topo.proves_unknotted), "finds": bool(topo and topo.knots)}
 
 

@@ -25,7 +25,6 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-import numpy as np  # noqa: E402
 
 from replay.reader import Recording  # noqa: E402
 from schemas import codec, keys  # noqa: E402
@@ -87,7 +86,7 @@ def main() -> int:
     ap.add_argument("files", nargs="+")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--traced-topology", action="store_true", help="also run the traced-topology check (slower)")
-    from orchestrator.policy import POLICIES
+    from orchestrator.policy import POLICIES, knot_probability
 
     ap.add_argument("--shallow-crossing-deg", type=float, default=POLICIES["sgtm2"].shallow_crossing_deg, metavar="DEG",
                     help="with --traced-topology: passes meeting at less than DEG make an ambiguous crossing "
@@ -95,7 +94,7 @@ def main() -> int:
     a = ap.parse_args()
     vs = [v for f in a.files for v in verifications(f, a.traced_topology, a.shallow_crossing_deg) if len(v["views"]) > 1]
     for v in vs:
-        v["p_knot"] = 1.0 - float(np.prod([1.0 - s for s in v["views"]]))
+        v["p_knot"] = knot_probability(v["views"])
     knotted = [v for v in vs if v["knots"]]
     clean = [v for v in vs if v["knots"] == 0]
     rows = []

@@ -197,9 +197,8 @@ def view_x_range(frame: m.CameraFrame, y_lo: float, y_hi: float) -> tuple[float,
     h, w = frame.depth.shape[:2]
     v = np.arange(h, dtype=float)
     left, right = on_table_plane(frame, np.zeros(h), v), on_table_plane(frame, np.full(h, w - 1.0), v)
-    lo = max((float(p[0]) for p in left if y_lo <= p[1] <= y_hi), default=-np.inf)
-    hi = min((float(p[0]) for p in right if y_lo <= p[1] <= y_hi), default=np.inf)
-    return lo, hi
+    lx, rx = (p[(p[:, 1] >= y_lo) & (p[:, 1] <= y_hi), 0] for p in (left, right))
+    return (float(lx.max()) if len(lx) else -np.inf), (float(rx.min()) if len(rx) else np.inf)
 
 
 def pull_toward_centre(grasp: np.ndarray, centre: np.ndarray, distance: float) -> tuple[str, np.ndarray] | None:

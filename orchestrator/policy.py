@@ -101,6 +101,19 @@ def _exposure(grasp: np.ndarray, plan: tuple[str, np.ndarray]) -> m.Exposure:
     return m.Exposure(id="", grasp=g, target=tuple(map(float, target)), arm=arm)
 
 
+def knot_probability(views: list[float]) -> float:
+    """SGTM 2.0's P(knot) of a verification: its views (each the highest calibrated knot score
+    of one view) as independent looks at one topology, 1 - prod(1 - p_i)."""
+    return 1.0 - float(np.prod([1.0 - v for v in views]))
+
+
+def _far_from(W: np.ndarray, points, radius_m: float) -> np.ndarray:
+    """The world points W (K x 3) farther than `radius_m` from every one of `points`, in the table's plane."""
+    for c in points:
+        W = W[np.linalg.norm(W[:, :2] - c[:2], axis=1) > radius_m]
+    return W
+
+
 def snap_radius_px(frame: m.CameraFrame) -> float:
     """SNAP_MM in the frame's pixels."""
     return SNAP_MM * pixels.px_per_mm(frame)
@@ -352,9 +365,11 @@ class Policy:
         if self.cfg.view_floor is None:  # the ablation: a knot at the operating threshold
             p_knot = float(any(views))
         else:
-            p_knot = 1.0 - float(np.prod([1.0 - v for v in views]))
+            p_knot = knot_probability(views)
         scores = ", ".join(f"{v:.2f}" for v in views)
-        topo = self._traced_topology(*last) if self.cfg.traced_topology else None
+        # the traced topology, where its reading can decide: the views said DONE, or a proof overrides them
+        read = self.cfg.traced_topology and (p_knot < self.cfg.done_below or self.cfg.proof_overrides_views)
+        topo = self._traced_topology(*last) if read else None
         traced = (f"; {topo.summary}" if topo else "; no whole-cable trace") if self.cfg.traced_topology else ""
         if p_knot >= self.cfg.done_below and not (self.cfg.proof_overrides_views and topo and topo.proves_unknotted):
             self.doubt, self.unproven = True, 0
@@ -410,9 +425,7 @@ class Policy:
         leaving = lambda f: pixels.boundary_points(f, clear=clear, clear_m=END_CLEAR_M)  # noqa: E731
         for points, pull, beyond in ((pixels.edge_points, self.cfg.edge_pull_m, True),
                                      (leaving, self.cfg.exposure_pull_m, False)):
-            _, W = points(frame)
-            for c in clear:
-                W = W[np.linalg.norm(W[:, :2] - c[:2], axis=1) > END_CLEAR_M]
+            W = _far_from(points(frame)[1], clear, END_CLEAR_M)
             if len(W) == 0:
                 continue
             for g in W[rng.permutation(len(W))[:20]]:
@@ -435,8 +448,7 @@ class Policy:
         if len(W) == 0:
             return None
         middle = np.median(W[:, :2], axis=0)
-        for c in clear:
-            W = W[np.linalg.norm(W[:, :2] - c[:2], axis=1) > END_CLEAR_M]
+        W = _far_from(W, clear, END_CLEAR_M)
         if len(W) == 0:
             return None
         dist = np.linalg.norm(W[:, :2] - middle, axis=1)
@@ -463,11 +475,14 @@ class Policy:
         other (from the cable's middle, when they lie on each other), else toward the
         workspace centre, staying well on the table; the spread exposure when no arm can."""
         tips = [np.array(pixels.grasp_point(frame, centre(e.box), snap_radius_px(frame))) for e in ends]
-        _, W = pixels.cable_world_points(frame)
-        middle = np.median(W[:, :2], axis=0) if len(W) else WORKSPACE_CENTRE[:2]
+
+        def middle():  # of the cable seen: found only for ends lying on each other
+            _, W = pixels.cable_world_points(frame)
+            return np.median(W[:, :2], axis=0) if len(W) else WORKSPACE_CENTRE[:2]
+
         for i in np.argsort([np.linalg.norm(t[:2] - WORKSPACE_CENTRE[:2]) for t in tips]):
             tip, other = tips[i], tips[1 - i]
-            away = tip[:2] - (other[:2] if np.linalg.norm(tip[:2] - other[:2]) >= 0.02 else middle)
+            away = tip[:2] - (other[:2] if np.linalg.norm(tip[:2] - other[:2]) >= 0.02 else middle())
             for d in (away, WORKSPACE_CENTRE[:2] - tip[:2]):
                 if np.linalg.norm(d) < 1e-6:
                     continue
