@@ -49,7 +49,7 @@ class PolicyConfig:
     # a whole-cable trace that proves the laid-out cable unknotted says DONE even over views
     # that doubt it: at the PhoXi the views score untangled curls and crossings 0.5-0.99 (on 8
     # calibration rollouts, docs/policy.md, the trace proved 8 of 24 untangled verifications,
-    # 5 of them over doubting views, and none of the 63 knotted ones)
+    # 5 of them over doubting views, and 1 of the 66 knotted ones, where the views said DONE too)
     proof_overrides_views: bool = True
     # before verifying, cable that went over the table's edge (a knot may hang there, out of
     # view) is pulled back, up to this many times in a row
