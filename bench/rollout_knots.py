@@ -1,0 +1,156 @@
+"""Knot recall on the frames of recorded rollouts: the states the policy meets (knots loosened by
+dilations, cables laid out), not the states `sgtm datagen` makes. Each camera frame is paired
+with the world state the motion service published last before it (evaluation only), and each
+detector's boxes are matched to the true knots as the eval does (IoU 0.5 at the operating
+threshold). Knots are grouped by their box's size in millimetres: the loose ones are the big ones.
+
+    python bench/rollout_knots.py --weights services/detection/weights/detector.safetensors data/det.safetensors \
+        --recordings docs/bench/RUN/recordings/*.mcap
+
+Rollouts of training seeds (< 1,000,000) are left out unless `--training-seeds`: their states may
+have been trained on (the DAgger round).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from replay.reader import Recording  # noqa: E402
+from schemas import codec, keys  # noqa: E402
+from schemas import messages as m  # noqa: E402
+from services.detection.detector import Detector  # noqa: E402
+from services.detection.train import MATCH_IOU  # noqa: E402
+from services.nets import set_threads  # noqa: E402
+from services.vision.boxes import iou  # noqa: E402
+from services.world.camera import Camera  # noqa: E402
+from services.world.truth import ground_truth  # noqa: E402
+from services.world.world import World  # noqa: E402
+from sgtm.seeds import EVAL_SEED_START  # noqa: E402
+
+IN_VIEW = 0.8
+THRESHOLD = 0.99  # the operating threshold
+LOW = 0.5  # the verification's done_below: a view's knot at this score doubts a DONE
+SIZES_MM = (0, 200, 300, 450, 1e9)  # knot box diagonal bins, mm
+
+
+def frames_with_truth(path: str, training_seeds: bool, every: int, world, cam):
+    """(seed, frame, true knots) for each camera frame after a world state with a knot: the
+    state restored and its knots' boxes projected by the camera where the seed's cell has it
+    (its true pose, not the nominal one the frame carries)."""
+    state, n = None, 0
+    for r in Recording(path):
+        p = keys.parse(r.key)
+        if not p:
+            continue
+        if p[1:] == ("motion", "state"):
+            state = codec.decode(r.data, m.SimState)
+        elif p[1:] == ("sensing", "rep") and codec.peek(r.data).type == "CameraFrame/1":
+            if state is None or (state.seed < EVAL_SEED_START and not training_seeds):
+                continue
+            world.set_state({k: a.numpy() for k, a in state.state.items()})
+            cam.use_rig(state.seed)
+            frame = codec.decode(r.data, m.CameraFrame)
+            h, w = frame.depth.numpy().shape[:2]
+            knots = [k for k in ground_truth(world.cable_points(), project=cam.project, image_size=(w, h)).knot_list
+                     if in_view(k.box_px, w, h)]
+            if not knots:
+                continue
+            n += 1
+            if n % every == 0:
+                yield state.seed, frame, knots
+
+
+def in_view(box, w: int, h: int) -> bool:
+    """Most of the knot's box (IN_VIEW of its area) inside the image: a knot the camera sees."""
+    area = (box[2] - box[0]) * (box[3] - box[1])
+    cut = max(0.0, min(box[2], w) - max(box[0], 0)) * max(0.0, min(box[3], h) - max(box[1], 0))
+    return area > 0 and cut >= IN_VIEW * area
+
+
+def size_mm(box, frame: m.CameraFrame) -> float:
+    """The box's diagonal in mm on the table (the frame's focal length and the median depth)."""
+    depth = frame.depth_m()
+    z = float(np.median(depth[depth > 0])) if (depth > 0).any() else 1.0
+    return float(np.hypot(box[2] - box[0], box[3] - box[1]) * z / frame.intrinsics.fx * 1000)
+
+
+def knot_scores(det: Detector, frame: m.CameraFrame) -> list:
+    """Every knot box the service keeps (one per knot, no simple loop), whatever its calibrated
+    score, as (box, score) in the frame's pixels."""
+    return [(x.box, x.score) for x in det.detect(frame.image(), frame.depth_m(), threshold=0.0, fx=frame.intrinsics.fx)
+            if x.cls == "knot"]
+
+
+def best_score(scored: list, truth_box) -> float:
+    """The highest score of a kept knot box at IoU 0.5 with the true knot (0 without one)."""
+    return max([sc for b, sc in scored if iou(b, truth_box) >= MATCH_IOU], default=0.0)
+
+
+def inside(box, outer) -> bool:
+    cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+    return outer[0] <= cx <= outer[2] and outer[1] <= cy <= outer[3]
+
+
+def bin_of(mm: float) -> str:
+    i = int(np.searchsorted(SIZES_MM, mm, side="right")) - 1
+    hi = SIZES_MM[i + 1]
+    return f"{SIZES_MM[i]:.0f}-{hi:.0f} mm" if hi < 1e8 else f">= {SIZES_MM[i]:.0f} mm"
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--weights", nargs="+", required=True, type=Path, help="detector weights to compare")
+    ap.add_argument("--recordings", nargs="+", required=True, help="rollout recordings (MCAP)")
+    ap.add_argument("--every", type=int, default=1, help="take every k-th frame with a knot (default 1)")
+    ap.add_argument("--training-seeds", action="store_true", help="also the rollouts of training seeds")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args()
+    set_threads(args.threads)
+    world = World()
+    cam = Camera(world, kind="phoxi")
+    try:
+        samples = [s for p in args.recordings for s in frames_with_truth(p, args.training_seeds, args.every, world, cam)]
+    finally:
+        cam.close()
+    dets = [Detector(w) for w in args.weights]
+    best = [defaultdict(list) for _ in dets]  # per weights: size bin -> each true knot's best score
+    seen = [[0, 0] for _ in dets]  # frames with a knot box at 0.99 / LOW anywhere (what keeps the policy from DONE)
+    false = [0 for _ in dets]  # boxes at 0.99 that neither match a true knot nor lie centred in one
+    for seed, frame, knots in samples:
+        for di, det in enumerate(dets):
+            scored = knot_scores(det, frame)
+            seen[di][0] += any(sc >= THRESHOLD for _, sc in scored)
+            seen[di][1] += any(sc >= LOW for _, sc in scored)
+            false[di] += sum(sc >= THRESHOLD and not any(iou(b, k.box_px) >= MATCH_IOU or inside(b, k.box_px) for k in knots)
+                             for b, sc in scored)
+            for k in knots:
+                best[di][bin_of(size_mm(k.box_px, frame))].append(best_score(scored, k.box_px))
+    n = sum(len(v) for v in best[0].values()) if dets else 0
+    seeds = sorted({s for s, _, _ in samples})
+    print(f"\n## Knot recall on {len(samples)} rollout frames, {n} true knots (seeds {', '.join(map(str, seeds))})\n")
+    bins = [bin_of(lo + 1) for lo in SIZES_MM[:-1]]
+    print(f"Recall: a kept knot box at IoU {MATCH_IOU} with the true knot scored {THRESHOLD} (or {LOW}); by the knot box's "
+          "diagonal on the table, found at 0.99 / knots, and the median best score there.\n")
+    print(f"| weights | recall at {THRESHOLD} | recall at {LOW} | " + " | ".join(bins)
+          + f" | frames with a knot box at {THRESHOLD} / {LOW} | false boxes at {THRESHOLD} a frame |")
+    print("|---|---|---|" + "---|" * len(bins) + "---|---|")
+    for di, w in enumerate(args.weights):
+        allb = [v for b in bins for v in best[di][b]]
+        at = lambda t: sum(v >= t for v in allb) / max(1, n)  # noqa: E731
+        cells = [f"{sum(v >= THRESHOLD for v in best[di][b])}/{len(best[di][b])} ({np.median(best[di][b]) if best[di][b] else 0:.2f})"
+                 for b in bins]
+        print(f"| {w} | {at(THRESHOLD):.3f} | {at(LOW):.3f} | " + " | ".join(cells)
+              + f" | {seen[di][0] / max(1, len(samples)):.3f} / {seen[di][1] / max(1, len(samples)):.3f}"
+              f" | {false[di] / max(1, len(samples)):.3f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,60 @@
+"""bench/rollout_knots.py on the replay fixture (a real tier-1 rollout, evaluation seed): each
+camera frame is paired with the world state before it, restored, and its knot boxed through the
+seed's true camera pose; the shipped detector finds the fixture's first knot, and the table
+counts it."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+
+import pytest
+
+from tests.conftest import REPO
+
+FIXTURE = REPO / "tests" / "fixtures" / "rollout_tier1_seed1000003.mcap"
+
+
+def bench():
+    spec = importlib.util.spec_from_file_location("rollout_knots", REPO / "bench" / "rollout_knots.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def rk():
+    return bench()
+
+
+def test_frames_are_paired_with_the_state_before_them_and_its_knots_in_view(rk):
+    from services.world.camera import Camera
+    from services.world.world import World
+
+    world = World()
+    cam = Camera(world, kind="phoxi")
+    try:
+        samples = list(rk.frames_with_truth(str(FIXTURE), False, 1, world, cam))
+        skipped = list(rk.frames_with_truth(str(FIXTURE), False, 2, world, cam))
+    finally:
+        cam.close()
+    assert samples and all(seed == 1000003 for seed, _, _ in samples)
+    assert len(skipped) == len(samples) // 2
+    seed, frame, knots = samples[0]
+    h, w = frame.depth_m().shape
+    assert knots and all(rk.in_view(k.box_px, w, h) for k in knots)
+    # the fixture's first knot is a tied overhand knot of the initial state: a hand's width, not a loose one
+    assert 40 < rk.size_mm(knots[0].box_px, frame) < 300
+    assert not rk.in_view((-200.0, 0.0, 50.0, 100.0), w, h)  # mostly left of the image
+
+
+def test_the_table_counts_the_knot_the_shipped_detector_finds(rk, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", ["rollout_knots", "--recordings", str(FIXTURE), "--weights",
+                                      str(REPO / "services" / "detection" / "weights" / "detector.safetensors")])
+    assert rk.main() == 0
+    row = [ln for ln in capsys.readouterr().out.splitlines() if "detector.safetensors" in ln][0]
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert float(cells[1]) > 0  # recall at 0.99: the tied knot is found
+    assert float(cells[2]) >= float(cells[1])  # recall at the verification's 0.5: at least as many
+    found, total = map(int, next(c for c in cells[3:7] if not c.startswith("0/0")).split()[0].split("/"))
+    assert 0 < found <= total
