@@ -1,6 +1,6 @@
 """How sure is DONE? The verification views of recorded rollouts against the world's truth.
 
-    python bench/verify_views.py DIR/recordings/*.mcap [--json] [--traced-topology [--shallow-crossing-deg DEG]]
+    python bench/verify_views.py DIR/recordings/*.mcap [--json] [--traced-topology [--shallow-crossing-deg DEG] [--trail-run-mm MM]]
 
 For every incremental Reidemeister move in the recordings (the policy's verification), the
 highest calibrated knot score of each view, their combination P(knot) = 1 - prod(1 - p_i),
@@ -14,7 +14,9 @@ never on evaluation seeds.
 at the policy's `done_below`, the false DONEs it withholds and the untangled cables it calls
 knotted, and over all verifications how often it reads, finds knotted and proves unknotted a
 knotted or an untangled cable. `--shallow-crossing-deg` reads crossings whose passes meet at
-less than that as ambiguous (default: the policy's `shallow_crossing_deg`, 30).
+less than that as ambiguous (default: the policy's `shallow_crossing_deg`, 30); `--trail-run-mm`
+sets how far a whole-cable trace may run along its own trail (default: the tracer's
+`trail_run_mm`; 0 as it was before shallow self-crossings were let through).
 """
 from __future__ import annotations
 
@@ -32,7 +34,7 @@ from schemas import messages as m  # noqa: E402
 from schemas.messages import AnyMessage  # noqa: E402
 
 
-def verifications(path: str, topology_check: bool = False, shallow_deg: float = 0.0) -> list[dict]:
+def verifications(path: str, topology_check: bool = False, shallow_deg: float = 0.0, tracer=None) -> list[dict]:
     out, views, truth, active, frames, last, seen = [], [], None, False, {}, None, {}
     for r in Recording(path):
         p = keys.parse(r.key)
@@ -52,7 +54,7 @@ def verifications(path: str, topology_check: bool = False, shallow_deg: float = 
             elif active and x.branch.startswith("no-knot:"):
                 v = {"views": views, "knots": truth.knots if truth else None, "branch": x.branch}
                 if topology_check and last is not None and last.id in frames:
-                    t = traced(frames[last.id], last, shallow_deg)
+                    t = traced(frames[last.id], last, shallow_deg, tracer)
                     v["traced_knots"] = None if t is None else t.knots
                     v["traced_proof"] = t is not None and t.proves_unknotted
                 out.append(v)
@@ -63,15 +65,16 @@ def verifications(path: str, topology_check: bool = False, shallow_deg: float = 
     return out
 
 
-def traced(frame: m.CameraFrame, det: m.DetectResult, shallow_deg: float = 0.0):
+def traced(frame: m.CameraFrame, det: m.DetectResult, shallow_deg: float = 0.0, tracer=None):
     """The policy's traced-topology check on one view, the tracing service's code in process
-    (at its working scale): its reading, None when no whole-cable trace was read."""
+    (at its working scale, `tracer` or the service's): its reading, None when no whole-cable
+    trace was read."""
     from orchestrator import traced_topology
     from orchestrator.policy import POLICIES
     from services.tracing.service import LastFrame, trace as service_trace
     from services.tracing.tracer import Tracer
 
-    tracer, maps = Tracer(), LastFrame()
+    tracer, maps = tracer or Tracer(), LastFrame()
 
     def trace(start, target_box):
         req = m.TraceRequest(id="", frame=frame, start=tuple(start), mode="cable",
@@ -91,8 +94,15 @@ def main() -> int:
     ap.add_argument("--shallow-crossing-deg", type=float, default=POLICIES["sgtm2"].shallow_crossing_deg, metavar="DEG",
                     help="with --traced-topology: passes meeting at less than DEG make an ambiguous crossing "
                          f"(default: the policy's, {POLICIES['sgtm2'].shallow_crossing_deg:g}; 0: off)")
+    from services.tracing.tracer import Tracer, TracerConfig
+
+    ap.add_argument("--trail-run-mm", type=float, default=TracerConfig().trail_run_mm, metavar="MM",
+                    help="with --traced-topology: how far a whole-cable trace may run along its own trail "
+                         f"(default: the tracer's, {TracerConfig().trail_run_mm:g}; 0: as before)")
     a = ap.parse_args()
-    vs = [v for f in a.files for v in verifications(f, a.traced_topology, a.shallow_crossing_deg) if len(v["views"]) > 1]
+    tracer = Tracer(TracerConfig(trail_run_mm=a.trail_run_mm))
+    vs = [v for f in a.files for v in verifications(f, a.traced_topology, a.shallow_crossing_deg, tracer)
+          if len(v["views"]) > 1]
     for v in vs:
         v["p_knot"] = knot_probability(v["views"])
     knotted = [v for v in vs if v["knots"]]
@@ -118,7 +128,7 @@ def main() -> int:
                 "found_untangled": sum(1 for v in clean if v.get("traced_knots")),
                 "proved_knotted": sum(1 for v in knotted if v.get("traced_proof")),
                 "proved_untangled": sum(1 for v in clean if v.get("traced_proof")),
-                "shallow_crossing_deg": a.shallow_crossing_deg}
+                "shallow_crossing_deg": a.shallow_crossing_deg, "trail_run_mm": a.trail_run_mm}
     if a.json:
         print(json.dumps({"verifications": vs, "table": rows, "traced_topology": topo}))
         return 0
@@ -129,7 +139,7 @@ def main() -> int:
     if topo:
         t = topo
         print(f"\ntraced topology on the last view of each verification (done_below {t['done_below']}; "
-              f"crossings under {t['shallow_crossing_deg']} degrees ambiguous):")
+              f"crossings under {t['shallow_crossing_deg']} degrees ambiguous; trail run {t['trail_run_mm']:g} mm):")
         print("| | knotted cable | untangled cable |\n|---|---|---|")
         print(f"| DONE by the views, withheld by the check | {t['false_done_withheld']}/{t['false_done']} | "
               f"{t['untangled_called_knotted']}/{t['untangled_done']} |")

@@ -90,7 +90,8 @@ def resample(path_px, step: float) -> np.ndarray:
 
 def _pass_height(frame, q: np.ndarray, L: np.ndarray, s: float, mask: np.ndarray, side: tuple[float, float]) -> float:
     """Median world height of the cable along the path at arc lengths s +- side (px), where
-    the pixel is cable; NaN with no such pixel."""
+    the pixel is cable and has depth (a hole, depth 0, would read as the camera's own height);
+    NaN with no such pixel."""
     ds = np.linspace(side[0], side[1], 5)
     at = np.concatenate([s + ds, s - ds])
     at = at[(at >= 0) & (at <= L[-1])]
@@ -99,11 +100,12 @@ def _pass_height(frame, q: np.ndarray, L: np.ndarray, s: float, mask: np.ndarray
     h, w = mask.shape
     ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     u, v = u[ok], v[ok]
-    on = mask[v, u] > 0
+    depth = frame.depth_m()
+    on = (mask[v, u] > 0) & (depth[v, u] > 0)
     if not on.any():
         return float("nan")
     u, v = u[on], v[on]
-    d = frame.depth_m()[v, u].astype(np.float64)
+    d = depth[v, u].astype(np.float64)
     return float(np.median(pixels.to_world(frame, u.astype(float), v.astype(float), d)[:, 2]))
 
 

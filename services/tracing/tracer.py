@@ -51,6 +51,12 @@ class TracerConfig:
     max_length_m: float = 3.0  # no trace is longer than the cable
     max_steps: int = 600
     snap_mm: float = 12.6  # the start may lie this far from the cable
+    # cable mode: a path may run along its own earlier trail this far, no further. Where a loop
+    # crosses itself at a shallow angle, its steps land on the first pass while the two are
+    # less than ~6 mm apart: over 2 x 6 mm / tan(angle), 56 mm at 12 degrees, 33 mm at 20; a
+    # path going round a loop a second time stays on its trail. 0 refuses every step along it
+    # (knot and endpoint modes; cable mode before the PhoXi's laid-out loops, docs/policy.md)
+    trail_run_mm: float = 60.0
     min_dead_end_mm: float = 50.0  # shorter dead ends (a plug's own tip: the PhoXi's show ~45 mm long) are not final paths
     turn_weight: float = 1.0
     center_weight: float = 0.6
@@ -65,6 +71,7 @@ class Path:
     length_m: float = 0.0
     target: int = -1
     done: str = ""  # "", "target", "length", "dead-end", "steps"
+    trail_run_px: float = 0.0  # how far its last steps ran along its own earlier trail
 
     @property
     def points(self) -> list[tuple[float, float]]:
@@ -148,6 +155,7 @@ class Tracer:
         limit_m = cfg.endpoint_length_m if mode == "endpoint" else cfg.max_length_m
         targeted = mode in ("knot", "cable")
         children = cfg.cable_children if mode == "cable" else cfg.children
+        trail_run = cfg.trail_run_mm * scale if mode == "cable" else 0.0
         turns = np.radians(np.linspace(-cfg.max_turn_deg, cfg.max_turn_deg, cfg.n_turns))
 
         # first step: any direction with cable one step out
@@ -170,8 +178,10 @@ class Tracer:
                 cand = head + step * dirs
                 mids = head + 0.5 * step * dirs
                 ok = self._on_cable(near, cand) & self._on_cable(near, mids)
+                on_trail = np.zeros(len(cand), bool)
                 if ok.any():
-                    ok &= ~self._revisits(path, cand, dirs, step)
+                    back, on_trail = self._revisits(path, cand, dirs, step)
+                    ok &= ~back & ~(on_trail & (path.trail_run_px + step > trail_run))
                 if not ok.any():
                     if (len(path.pts) - 1) * step >= cfg.min_dead_end_mm * scale:
                         path.done = "dead-end"
@@ -183,7 +193,8 @@ class Tracer:
                 for k in sorted(np.nonzero(ok)[0], key=lambda k: -gain[k])[:children]:
                     p = (float(cand[k, 0]), float(cand[k, 1]))
                     np_ = Path(np.vstack([path.pts, cand[k]]), float(angs[k]), score=path.score + float(gain[k]),
-                               length_px=path.length_px + step, length_m=path.length_m + step * m_per_px(*p))
+                               length_px=path.length_px + step, length_m=path.length_m + step * m_per_px(*p),
+                               trail_run_px=path.trail_run_px + step if on_trail[k] else 0.0)
                     hit = next((i for i, b in enumerate(targets) if _in_box(p, b)), -1) if targeted else -1
                     if hit >= 0 and mode == "cable":
                         # the cable may pass by its other end before it gets there: a path that
@@ -254,20 +265,22 @@ class Tracer:
         return out
 
     @staticmethod
-    def _revisits(path: Path, cand: np.ndarray, dirs: np.ndarray, step: float) -> np.ndarray:
-        """A path may cross itself (knots do) but not run along its own trail: reject a step
-        onto its last few points, or onto an earlier point while moving (anti)parallel to the
-        trail there."""
+    def _revisits(path: Path, cand: np.ndarray, dirs: np.ndarray, step: float) -> tuple[np.ndarray, np.ndarray]:
+        """A path may cross itself (knots do) but not turn back onto its last few points (the
+        first array: refused), and each step onto an earlier point while moving (anti)parallel
+        to the trail there runs along its own trail (the second: refused unless a shallow
+        self-crossing may last that long, TracerConfig.trail_run_mm)."""
         pts = path.pts
         d2 = ((cand[:, None, :] - pts[None, :, :]) ** 2).sum(2)  # candidates x points
         near = d2 < (0.8 * step) ** 2
-        bad = near[:, -6:].any(1)
+        back = near[:, -6:].any(1)
+        along = np.zeros(len(cand), bool)
         if near[:, :-6].any():
             trail = np.gradient(pts, axis=0) if len(pts) > 1 else np.zeros_like(pts)
             trail /= np.linalg.norm(trail, axis=1, keepdims=True) + 1e-9
             parallel = np.abs(dirs @ trail.T) > math.cos(math.radians(35))
-            bad |= (near & parallel)[:, :-6].any(1)
-        return bad
+            along = (near & parallel)[:, :-6].any(1)
+        return back, along
 
     @staticmethod
     def _drop_side_branches(finals: list[Path], radius: float) -> list[Path]:

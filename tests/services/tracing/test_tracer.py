@@ -131,3 +131,51 @@ def test_the_last_frames_maps_are_kept_for_its_next_trace(scenes):
     assert last.maps is maps and again == first == trace_request(tracer, _request(frame, uv, "knot", boxes))
     trace_request(tracer, _request(other, gt2.endpoints_px[0], "endpoint", []), last=last)
     assert last.frame is other and last.maps is not maps
+
+
+def test_whole_cable_traces_run_through_the_loops_of_a_laid_out_cable():
+    """A verification's last view of a real rollout (tier 1, seed 1000002, step 47: the cable
+    laid out untangled, 11-15 crossings, some of a loop over itself at a shallow angle), its
+    world state restored and rendered by the PhoXi. Where a loop crosses itself at a shallow
+    angle, its two passes share pixels for a few centimetres: a path refused every step along
+    its own trail got no further (docs/policy.md, "Whole-cable traces at the PhoXi"), one allowed
+    `trail_run_mm` of it goes round every loop, both ways."""
+    from orchestrator import traced_topology
+    from services.sensing.frames import frame_message
+    from services.tracing.service import LastFrame
+    from services.tracing.tracer import TracerConfig
+    from services.world import truth
+    from services.world.camera import Camera
+    from services.world.world import World
+    from tests.conftest import REPO
+
+    z = np.load(REPO / "tests" / "fixtures" / "laid_out_seed1000002_step47.npz")
+    seed = int(z["seed"])
+    world = World()
+    cam = Camera(world, kind="phoxi")
+    try:
+        world.set_state({k: z[k] for k in z.files if k != "seed"})
+        cam.use_rig(seed)
+        true_px = np.asarray(cam.project(world.cable_points()))
+        gt = truth.ground_truth(world.cable_points(), project=cam.project, image_size=(cam.width, cam.height))
+        f = cam.render(seed=0, world_seed=seed)
+    finally:
+        cam.close()
+    assert gt.knots == 0 and all(gt.endpoints_visible)
+    frame = frame_message(0, f.rgb, f.depth, f.intrinsics, f.world_from_camera, "test")
+    ends = [(u - 12, v - 12, u + 12, v + 12) for u, v in gt.endpoints_px]
+
+    def whole_cable(cfg, a, b):
+        r = trace_request(Tracer(cfg), s.TraceRequest(id="t:1", frame=frame, start=((a[0] + a[2]) / 2, (a[1] + a[3]) / 2),
+                                                      mode="cable", targets=[s.Box(cls="endpoint", box=b, score=1.0)]),
+                          last=LastFrame())
+        return traced_topology.whole_cable_path(frame, r.paths, b, 2.7)
+
+    for a, b in ((ends[0], ends[1]), (ends[1], ends[0])):
+        path = whole_cable(TracerConfig(), a, b)
+        assert path is not None
+        # the path of the cable's length is the cable's: within 10 px (9 mm) of all its centre line
+        q = traced_topology.resample(path, 2.0)
+        near = np.min(np.linalg.norm(true_px[:, None, :] - q[None], axis=2), axis=1)
+        assert (near < 10).mean() >= 0.98
+        assert whole_cable(TracerConfig(trail_run_mm=0.0), a, b) is None
