@@ -53,3 +53,16 @@ def test_the_views_and_the_last_views_frame_are_read_from_frame_references(tmp_p
     (v,) = vv.verifications(str(rec), topology_check=True)
     # the last view's frame was found: the check ran (CABLE is 0.6 m, no whole-cable trace of 2.7 m)
     assert "traced_knots" in v and v["traced_knots"] is None and v["traced_proof"] is False
+
+
+def test_the_table_says_how_far_a_trace_may_run_along_its_own_trail(tmp_path, monkeypatch, capsys):
+    import sys
+
+    rec = tmp_path / "verification.mcap"
+    recorded_verification(rec, [0.1, 0.2, 0.05, 0.3])
+    vv = bench()
+    for mm, says in ((None, "trail run 60 mm"), ("0", "trail run 0 mm")):
+        monkeypatch.setattr(sys, "argv", ["verify_views", str(rec), "--traced-topology"] + (["--trail-run-mm", mm] if mm else []))
+        assert vv.main() == 0
+        out = capsys.readouterr().out
+        assert says in out and "| whole-cable trace read, all verifications | 0/0 | 0/1 |" in out
