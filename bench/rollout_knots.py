@@ -28,7 +28,7 @@ from schemas import messages as m  # noqa: E402
 from services.detection.detector import Detector  # noqa: E402
 from services.detection.train import MATCH_IOU  # noqa: E402
 from services.nets import set_threads  # noqa: E402
-from services.vision.boxes import iou  # noqa: E402
+from services.vision.boxes import area, iou  # noqa: E402
 from services.world.camera import Camera  # noqa: E402
 from services.world.truth import ground_truth  # noqa: E402
 from services.world.world import World  # noqa: E402
@@ -69,9 +69,9 @@ def frames_with_truth(path: str, training_seeds: bool, every: int, world, cam):
 
 def in_view(box, w: int, h: int) -> bool:
     """Most of the knot's box (IN_VIEW of its area) inside the image: a knot the camera sees."""
-    area = (box[2] - box[0]) * (box[3] - box[1])
+    whole = area(box)
     cut = max(0.0, min(box[2], w) - max(box[0], 0)) * max(0.0, min(box[3], h) - max(box[1], 0))
-    return area > 0 and cut >= IN_VIEW * area
+    return whole > 0 and cut >= IN_VIEW * whole
 
 
 def size_mm(box, frame: m.CameraFrame) -> float:

@@ -141,6 +141,7 @@ def test_whole_cable_traces_run_through_the_loops_of_a_laid_out_cable():
     its own trail got no further (docs/policy.md, "Whole-cable traces at the PhoXi"), one allowed
     `trail_run_mm` of it goes round every loop, both ways."""
     from orchestrator import traced_topology
+    from orchestrator.config import POLICIES
     from services.sensing.frames import frame_message
     from services.tracing.service import LastFrame
     from services.tracing.tracer import TracerConfig
@@ -169,7 +170,7 @@ def test_whole_cable_traces_run_through_the_loops_of_a_laid_out_cable():
         r = trace_request(Tracer(cfg), s.TraceRequest(id="t:1", frame=frame, start=((a[0] + a[2]) / 2, (a[1] + a[3]) / 2),
                                                       mode="cable", targets=[s.Box(cls="endpoint", box=b, score=1.0)]),
                           last=LastFrame())
-        return traced_topology.whole_cable_path(frame, r.paths, b, 2.7)
+        return traced_topology.whole_cable_path(frame, r.paths, b, POLICIES["sgtm2"].cable_length_m)
 
     for a, b in ((ends[0], ends[1]), (ends[1], ends[0])):
         path = whole_cable(TracerConfig(), a, b)
