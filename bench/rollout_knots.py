@@ -3,6 +3,10 @@ dilations, cables laid out), not the states `sgtm datagen` makes. Each camera fr
 with the world state the motion service published last before it (evaluation only), and each
 detector's boxes are matched to the true knots as the eval does (IoU 0.5 at the operating
 threshold). Knots are grouped by their box's size in millimetres: the loose ones are the big ones.
+A second table gives, per group, the size of a box round the knot's own crossings
+(`knot_crossings` of services/world/truth.py) instead of its whole arc: what a knot box would be
+if it were drawn round the tangle, not round the loop. `--weights` may be left out for that table
+alone.
 
     python bench/rollout_knots.py --weights services/detection/weights/detector.safetensors data/det.safetensors \
         --recordings docs/bench/RUN/recordings/*.mcap
@@ -30,7 +34,8 @@ from services.detection.train import MATCH_IOU  # noqa: E402
 from services.nets import set_threads  # noqa: E402
 from services.vision.boxes import area, iou  # noqa: E402
 from services.world.camera import Camera  # noqa: E402
-from services.world.truth import ground_truth  # noqa: E402
+from services import topology  # noqa: E402
+from services.world.truth import BOX_PAD_FRAC, BOX_PAD_PX, ground_truth, knot_crossings  # noqa: E402
 from services.world.world import World  # noqa: E402
 from sgtm.seeds import EVAL_SEED_START  # noqa: E402
 
@@ -38,12 +43,13 @@ IN_VIEW = 0.8
 THRESHOLD = 0.99  # the operating threshold
 LOW = 0.5  # the verification's done_below: a view's knot at this score doubts a DONE
 SIZES_MM = (0, 200, 300, 450, 1e9)  # knot box diagonal bins, mm
+SMALL_MM = 250.0  # about the generated training knots' 90th percentile box diagonal
 
 
 def frames_with_truth(path: str, training_seeds: bool, every: int, world, cam):
-    """(seed, frame, true knots) for each camera frame after a world state with a knot: the
-    state restored and its knots' boxes projected by the camera where the seed's cell has it
-    (its true pose, not the nominal one the frame carries)."""
+    """(seed, frame, true knots, their own-crossing boxes) for each camera frame after a world
+    state with a knot: the state restored and its knots' boxes projected by the camera where the
+    seed's cell has it (its true pose, not the nominal one the frame carries)."""
     state, n = None, 0
     for r in Recording(path):
         p = keys.parse(r.key)
@@ -58,13 +64,31 @@ def frames_with_truth(path: str, training_seeds: bool, every: int, world, cam):
             cam.use_rig(state.seed)
             frame = codec.decode(r.data, m.CameraFrame)
             h, w = frame.depth.numpy().shape[:2]
-            knots = [k for k in ground_truth(world.cable_points(), project=cam.project, image_size=(w, h)).knot_list
+            P = world.cable_points()
+            knots = [k for k in ground_truth(P, project=cam.project, image_size=(w, h)).knot_list
                      if in_view(k.box_px, w, h)]
             if not knots:
                 continue
             n += 1
             if n % every == 0:
-                yield state.seed, frame, knots
+                cr = topology.crossings(P)
+                yield state.seed, frame, knots, [crossing_box(P, k.arc, cam.project, cr) for k in knots]
+
+
+def crossing_box(points: np.ndarray, arc, project, cr=None):
+    """Pixel box round the knot's own crossings (on the over strand), padded as the arc's box
+    is (services/world/truth.py `knot_box`); None for a knot without one."""
+    P = np.asarray(points, float)
+    kc = knot_crossings(P, tuple(arc), cr)
+    if len(kc) == 0:
+        return None
+    s = kc.s_over
+    i = np.clip(np.floor(s).astype(int), 0, len(P) - 2)
+    f = (s - i)[:, None]
+    uv = np.asarray(project(P[i] * (1 - f) + P[i + 1] * f), float)
+    lo, hi = uv.min(0), uv.max(0)
+    pad = BOX_PAD_PX + BOX_PAD_FRAC * float((hi - lo).max())
+    return (float(lo[0] - pad), float(lo[1] - pad), float(hi[0] + pad), float(hi[1] + pad))
 
 
 def in_view(box, w: int, h: int) -> bool:
@@ -106,7 +130,7 @@ def bin_of(mm: float) -> str:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--weights", nargs="+", required=True, type=Path, help="detector weights to compare")
+    ap.add_argument("--weights", nargs="*", default=[], type=Path, help="detector weights to compare")
     ap.add_argument("--recordings", nargs="+", required=True, help="rollout recordings (MCAP)")
     ap.add_argument("--every", type=int, default=1, help="take every k-th frame with a knot (default 1)")
     ap.add_argument("--training-seeds", action="store_true", help="also the rollouts of training seeds")
@@ -123,7 +147,10 @@ def main() -> int:
     best = [defaultdict(list) for _ in dets]  # per weights: size bin -> each true knot's best score
     seen = [[0, 0] for _ in dets]  # frames with a knot box at 0.99 / LOW anywhere (what keeps the policy from DONE)
     false = [0 for _ in dets]  # boxes at 0.99 that neither match a true knot nor lie centred in one
-    for seed, frame, knots in samples:
+    own = defaultdict(list)  # size bin -> the own-crossing boxes' diagonals, mm
+    for seed, frame, knots, xboxes in samples:
+        for k, xb in zip(knots, xboxes):
+            own[bin_of(size_mm(k.box_px, frame))].append(np.nan if xb is None else size_mm(xb, frame))
         for di, det in enumerate(dets):
             scored = knot_scores(det, frame)
             seen[di][0] += any(sc >= THRESHOLD for _, sc in scored)
@@ -132,23 +159,36 @@ def main() -> int:
                              for b, sc in scored)
             for k in knots:
                 best[di][bin_of(size_mm(k.box_px, frame))].append(best_score(scored, k.box_px))
-    n = sum(len(v) for v in best[0].values()) if dets else 0
-    seeds = sorted({s for s, _, _ in samples})
+    n = sum(len(v) for v in own.values())
+    seeds = sorted({s for s, _, _, _ in samples})
     print(f"\n## Knot recall on {len(samples)} rollout frames, {n} true knots (seeds {', '.join(map(str, seeds))})\n")
     bins = [bin_of(lo + 1) for lo in SIZES_MM[:-1]]
-    print(f"Recall: a kept knot box at IoU {MATCH_IOU} with the true knot scored {THRESHOLD} (or {LOW}); by the knot box's "
-          "diagonal on the table, found at 0.99 / knots, and the median best score there.\n")
-    print(f"| weights | recall at {THRESHOLD} | recall at {LOW} | " + " | ".join(bins)
-          + f" | frames with a knot box at {THRESHOLD} / {LOW} | false boxes at {THRESHOLD} a frame |")
-    print("|---|---|---|" + "---|" * len(bins) + "---|---|")
-    for di, w in enumerate(args.weights):
-        allb = [v for b in bins for v in best[di][b]]
-        at = lambda t: sum(v >= t for v in allb) / max(1, n)  # noqa: E731
-        cells = [f"{sum(v >= THRESHOLD for v in best[di][b])}/{len(best[di][b])} ({np.median(best[di][b]) if best[di][b] else 0:.2f})"
-                 for b in bins]
-        print(f"| {w} | {at(THRESHOLD):.3f} | {at(LOW):.3f} | " + " | ".join(cells)
-              + f" | {seen[di][0] / max(1, len(samples)):.3f} / {seen[di][1] / max(1, len(samples)):.3f}"
-              f" | {false[di] / max(1, len(samples)):.3f} |")
+    if dets:
+        print(f"Recall: a kept knot box at IoU {MATCH_IOU} with the true knot scored {THRESHOLD} (or {LOW}); by the knot box's "
+              "diagonal on the table, found at 0.99 / knots, and the median best score there.\n")
+        print(f"| weights | recall at {THRESHOLD} | recall at {LOW} | " + " | ".join(bins)
+              + f" | frames with a knot box at {THRESHOLD} / {LOW} | false boxes at {THRESHOLD} a frame |")
+        print("|---|---|---|" + "---|" * len(bins) + "---|---|")
+        for di, w in enumerate(args.weights):
+            allb = [v for b in bins for v in best[di][b]]
+            at = lambda t: sum(v >= t for v in allb) / max(1, n)  # noqa: E731
+            cells = [f"{sum(v >= THRESHOLD for v in best[di][b])}/{len(best[di][b])} ({np.median(best[di][b]) if best[di][b] else 0:.2f})"
+                     for b in bins]
+            print(f"| {w} | {at(THRESHOLD):.3f} | {at(LOW):.3f} | " + " | ".join(cells)
+                  + f" | {seen[di][0] / max(1, len(samples)):.3f} / {seen[di][1] / max(1, len(samples)):.3f}"
+                  f" | {false[di] / max(1, len(samples)):.3f} |")
+    print(f"\nThe knots' own crossings: by the arc box's diagonal as above, how many knots, the median (90th "
+          f"percentile) diagonal of a box round their own crossings, and the share of those under {SMALL_MM:.0f} mm "
+          "(the generated training knots' 90th percentile, docs/perception.md).\n")
+    print("| arc box | knots | own-crossing box, mm | under " + f"{SMALL_MM:.0f} mm |")
+    print("|---|---|---|---|")
+    for b in bins:
+        v = np.array(own[b], float)
+        if not len(v):
+            continue
+        ok = v[~np.isnan(v)]
+        med = f"{np.median(ok):.0f} ({np.percentile(ok, 90):.0f})" if len(ok) else "-"
+        print(f"| {b} | {len(v)} | {med} | {np.mean(ok < SMALL_MM) if len(ok) else 0:.2f} |")
     return 0
 
 
