@@ -105,10 +105,12 @@ def size_mm(box, frame: m.CameraFrame) -> float:
     return float(np.hypot(box[2] - box[0], box[3] - box[1]) * z / frame.intrinsics.fx * 1000)
 
 
-def knot_scores(det: Detector, frame: m.CameraFrame) -> list:
+def knot_scores(det: Detector, frame: m.CameraFrame, scale: float = 1.0) -> list:
     """Every knot box the service keeps (one per knot, no simple loop), whatever its calibrated
-    score, as (box, score) in the frame's pixels."""
-    return [(x.box, x.score) for x in det.detect(frame.image(), frame.depth_m(), threshold=0.0, fx=frame.intrinsics.fx)
+    score, as (box, score) in the frame's pixels. `scale` > 1 shows the detector the frame
+    that many times coarser than its weights' scale (the focal length told it multiplied), so
+    a loose knot looks as small as the knots it was trained on."""
+    return [(x.box, x.score) for x in det.detect(frame.image(), frame.depth_m(), threshold=0.0, fx=frame.intrinsics.fx * scale)
             if x.cls == "knot"]
 
 
@@ -134,6 +136,8 @@ def main() -> int:
     ap.add_argument("--recordings", nargs="+", required=True, help="rollout recordings (MCAP)")
     ap.add_argument("--every", type=int, default=1, help="take every k-th frame with a knot (default 1)")
     ap.add_argument("--training-seeds", action="store_true", help="also the rollouts of training seeds")
+    ap.add_argument("--scales", nargs="+", type=float, default=[1.0],
+                    help="run each detector at each of these: 1 its weights' scale, 2 twice as coarse (default 1)")
     ap.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
     set_threads(args.threads)
@@ -143,7 +147,9 @@ def main() -> int:
         samples = [s for p in args.recordings for s in frames_with_truth(p, args.training_seeds, args.every, world, cam)]
     finally:
         cam.close()
-    dets = [Detector(w) for w in args.weights]
+    runs = [(w, sc) for w in args.weights for sc in args.scales]
+    loaded = {w: Detector(w) for w in args.weights}
+    dets = [(loaded[w], sc) for w, sc in runs]
     best = [defaultdict(list) for _ in dets]  # per weights: size bin -> each true knot's best score
     seen = [[0, 0] for _ in dets]  # frames with a knot box at 0.99 / LOW anywhere (what keeps the policy from DONE)
     false = [0 for _ in dets]  # boxes at 0.99 that neither match a true knot nor lie centred in one
@@ -151,8 +157,8 @@ def main() -> int:
     for seed, frame, knots, xboxes in samples:
         for k, xb in zip(knots, xboxes):
             own[bin_of(size_mm(k.box_px, frame))].append(np.nan if xb is None else size_mm(xb, frame))
-        for di, det in enumerate(dets):
-            scored = knot_scores(det, frame)
+        for di, (det, scale) in enumerate(dets):
+            scored = knot_scores(det, frame, scale)
             seen[di][0] += any(sc >= THRESHOLD for _, sc in scored)
             seen[di][1] += any(sc >= LOW for _, sc in scored)
             false[di] += sum(sc >= THRESHOLD and not any(iou(b, k.box_px) >= MATCH_IOU or inside(b, k.box_px) for k in knots)
@@ -169,12 +175,12 @@ def main() -> int:
         print(f"| weights | recall at {THRESHOLD} | recall at {LOW} | " + " | ".join(bins)
               + f" | frames with a knot box at {THRESHOLD} / {LOW} | false boxes at {THRESHOLD} a frame |")
         print("|---|---|---|" + "---|" * len(bins) + "---|---|")
-        for di, w in enumerate(args.weights):
+        for di, (w, scale) in enumerate(runs):
             allb = [v for b in bins for v in best[di][b]]
             at = lambda t: sum(v >= t for v in allb) / max(1, n)  # noqa: E731
             cells = [f"{sum(v >= THRESHOLD for v in best[di][b])}/{len(best[di][b])} ({np.median(best[di][b]) if best[di][b] else 0:.2f})"
                      for b in bins]
-            print(f"| {w} | {at(THRESHOLD):.3f} | {at(LOW):.3f} | " + " | ".join(cells)
+            print(f"| {w}{'' if scale == 1.0 else f' at x{scale:g}'} | {at(THRESHOLD):.3f} | {at(LOW):.3f} | " + " | ".join(cells)
                   + f" | {seen[di][0] / max(1, len(samples)):.3f} / {seen[di][1] / max(1, len(samples)):.3f}"
                   f" | {false[di] / max(1, len(samples)):.3f} |")
     print(f"\nThe knots' own crossings: by the arc box's diagonal as above, how many knots, the median (90th "

@@ -54,9 +54,12 @@ def test_frames_are_paired_with_the_state_before_them_and_its_knots_in_view(rk):
 
 def test_the_table_counts_the_knot_the_shipped_detector_finds(rk, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", ["rollout_knots", "--recordings", str(FIXTURE), "--weights",
-                                      str(REPO / "services" / "detection" / "weights" / "detector.safetensors")])
+                                      str(REPO / "services" / "detection" / "weights" / "detector.safetensors"),
+                                      "--scales", "1", "2"])
     assert rk.main() == 0
-    row = [ln for ln in capsys.readouterr().out.splitlines() if "detector.safetensors" in ln][0]
+    rows = [ln for ln in capsys.readouterr().out.splitlines() if "detector.safetensors" in ln]
+    assert len(rows) == 2 and "at x2" in rows[1] and "at x" not in rows[0]  # one row per scale
+    row = rows[0]
     cells = [c.strip() for c in row.strip("|").split("|")]
     assert float(cells[1]) > 0  # recall at 0.99: the tied knot is found
     assert float(cells[2]) >= float(cells[1])  # recall at the verification's 0.5: at least as many
