@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import signal
 import subprocess
@@ -14,6 +15,16 @@ import pytest
 from services.bus.ports import free_port  # noqa: F401 (the tests' free port)
 
 REPO = Path(__file__).resolve().parent.parent
+
+
+def load_bench(name: str):
+    """The module of the script bench/NAME.py (bench/ is scripts, not a package)."""
+    spec = importlib.util.spec_from_file_location(name, REPO / "bench" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 PY = sys.executable
 
 

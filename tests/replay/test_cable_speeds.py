@@ -1,20 +1,16 @@
 """bench/cable_speeds.py on the replay fixture (a real tier-1 rollout): every published state is
-restored and read, the cable at rest after its commands, and a state made to move fast is seen."""
+restored and read, a reset starts a new rollout, the cable is at rest after its commands, and
+`--over` counts the states above it."""
 
 from __future__ import annotations
 
-import importlib.util
-
-from tests.conftest import REPO
+from tests.conftest import REPO, load_bench
 
 FIXTURE = REPO / "tests" / "fixtures" / "rollout_tier1_seed1000003.mcap"
 
 
 def bench():
-    spec = importlib.util.spec_from_file_location("cable_speeds", REPO / "bench" / "cable_speeds.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("cable_speeds")
 
 
 def test_each_reset_starts_a_rollout_and_the_cable_is_at_rest_between_commands(capsys):

@@ -5,21 +5,17 @@ counts it."""
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 
 import pytest
 
-from tests.conftest import REPO
+from tests.conftest import REPO, load_bench
 
 FIXTURE = REPO / "tests" / "fixtures" / "rollout_tier1_seed1000003.mcap"
 
 
 def bench():
-    spec = importlib.util.spec_from_file_location("rollout_knots", REPO / "bench" / "rollout_knots.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("rollout_knots")
 
 
 @pytest.fixture(scope="module")

@@ -4,23 +4,18 @@ sensing's frames), so the traced-topology check runs on it."""
 
 from __future__ import annotations
 
-import importlib.util
-
 import msgspec
 
 from schemas import codec
 from schemas import messages as m
 from services.recorder.mcap_sink import McapSink
 from services.sensing.frames import sensed
-from tests.conftest import REPO
+from tests.conftest import load_bench
 from tests.orchestrator.test_policy import CABLE, LEFT_END, RIGHT_END, box_at, synthetic_frame
 
 
 def bench():
-    spec = importlib.util.spec_from_file_location("verify_views", REPO / "bench" / "verify_views.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("verify_views")
 
 
 def recorded_verification(path, scores) -> None:

@@ -2,18 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 
-from tests.conftest import REPO
+from tests.conftest import load_bench
 
 
 def bench():
-    spec = importlib.util.spec_from_file_location("pose_error", REPO / "bench" / "pose_error.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_bench("pose_error")
 
 
 def test_the_error_at_the_table_is_the_calibrations_and_no_more(monkeypatch):
