@@ -35,7 +35,7 @@ from services.nets import set_threads  # noqa: E402
 from services.vision.boxes import area, iou  # noqa: E402
 from services.world.camera import Camera  # noqa: E402
 from services import topology  # noqa: E402
-from services.world.truth import BOX_PAD_FRAC, BOX_PAD_PX, ground_truth, knot_crossings  # noqa: E402
+from services.world.truth import ground_truth, knot_box, knot_crossings  # noqa: E402
 from services.world.world import World  # noqa: E402
 from sgtm.seeds import EVAL_SEED_START  # noqa: E402
 
@@ -77,7 +77,8 @@ def frames_with_truth(path: str, training_seeds: bool, every: int, world, cam):
 
 def crossing_box(points: np.ndarray, arc, project, cr=None):
     """Pixel box round the knot's own crossings (on the over strand), padded as the arc's box
-    is (services/world/truth.py `knot_box`); None for a knot without one."""
+    is (services/world/truth.py `knot_box`, given the crossings as its points); None for a
+    knot without one."""
     P = np.asarray(points, float)
     kc = knot_crossings(P, tuple(arc), cr)
     if len(kc) == 0:
@@ -85,10 +86,8 @@ def crossing_box(points: np.ndarray, arc, project, cr=None):
     s = kc.s_over
     i = np.clip(np.floor(s).astype(int), 0, len(P) - 2)
     f = (s - i)[:, None]
-    uv = np.asarray(project(P[i] * (1 - f) + P[i + 1] * f), float)
-    lo, hi = uv.min(0), uv.max(0)
-    pad = BOX_PAD_PX + BOX_PAD_FRAC * float((hi - lo).max())
-    return (float(lo[0] - pad), float(lo[1] - pad), float(hi[0] + pad), float(hi[1] + pad))
+    X = P[i] * (1 - f) + P[i + 1] * f
+    return knot_box(X, (0, len(X) - 1), project)
 
 
 def in_view(box, w: int, h: int) -> bool:
@@ -155,16 +154,17 @@ def main() -> int:
     false = [0 for _ in dets]  # boxes at 0.99 that neither match a true knot nor lie centred in one
     own = defaultdict(list)  # size bin -> the own-crossing boxes' diagonals, mm
     for seed, frame, knots, xboxes in samples:
-        for k, xb in zip(knots, xboxes):
-            own[bin_of(size_mm(k.box_px, frame))].append(np.nan if xb is None else size_mm(xb, frame))
+        kbins = [bin_of(size_mm(k.box_px, frame)) for k in knots]
+        for b, xb in zip(kbins, xboxes):
+            own[b].append(np.nan if xb is None else size_mm(xb, frame))
         for di, (det, scale) in enumerate(dets):
             scored = knot_scores(det, frame, scale)
             seen[di][0] += any(sc >= THRESHOLD for _, sc in scored)
             seen[di][1] += any(sc >= LOW for _, sc in scored)
             false[di] += sum(sc >= THRESHOLD and not any(iou(b, k.box_px) >= MATCH_IOU or inside(b, k.box_px) for k in knots)
                              for b, sc in scored)
-            for k in knots:
-                best[di][bin_of(size_mm(k.box_px, frame))].append(best_score(scored, k.box_px))
+            for k, b in zip(knots, kbins):
+                best[di][b].append(best_score(scored, k.box_px))
     n = sum(len(v) for v in own.values())
     seeds = sorted({s for s, _, _, _ in samples})
     print(f"\n## Knot recall on {len(samples)} rollout frames, {n} true knots (seeds {', '.join(map(str, seeds))})\n")
