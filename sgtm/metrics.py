@@ -29,7 +29,6 @@ PAPER_TABLE_I = {  # Table I of the paper: the physical robot, 12 rollouts per t
 }
 for _k, _f in _PAPER_FAILURES.items():
     PAPER_TABLE_I[_k]["failures"] = _f
-TARGETS = {1: 11, 2: 10, 3: 7}  # the issue's verification targets, of 12
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float] | None:
@@ -58,15 +57,41 @@ def _mean_sd(xs: list[float]) -> dict | None:
     return {"mean": round(statistics.fmean(xs), 1), "sd": round(statistics.pstdev(xs), 1), "n": len(xs)}
 
 
-def table_i(results: list[dict], time_limit_s: float = 900.0) -> dict:
-    """{"<tier>/<policy>": row} with the rows of the paper's Table I."""
+SEED_SERIES = 1_000_000  # `sgtm bench --seed` series: seeds from 1,000,000, from 2,000,000, ...
+
+
+def series(r: dict) -> int:
+    """The first seed of the series a rollout's seed belongs to (1,000,000 for 1,000,000-1,999,999)."""
+    return r["seed"] // SEED_SERIES * SEED_SERIES
+
+
+def columns(results: list[dict]) -> list[tuple[str, int, str, list[dict]]]:
+    """Table I's columns as (key, tier, policy, rollouts): each tier and policy over its first
+    seed series, the one every policy shares, so the columns compare the same world states; and
+    where a policy has more series (its rollouts on seeds from 2,000,000), one pooled column
+    over all of them, keyed "<tier>/<policy> pooled"."""
     groups: dict[tuple[int, str], list[dict]] = defaultdict(list)
     for r in results:
         groups[(r["tier"], r["policy"])].append(r)
-    out = {}
+    first = min((series(r) for r in results), default=0)
+    out = []
     for (tier, policy), rs in sorted(groups.items()):
+        own = [r for r in rs if series(r) == first] or rs
+        out.append((f"{tier}/{policy}", tier, policy, own))
+        if len(own) < len(rs):
+            out.append((f"{tier}/{policy} pooled", tier, policy, rs))
+    return out
+
+
+def table_i(results: list[dict], time_limit_s: float = 900.0) -> dict:
+    """{"<tier>/<policy>": row} with the rows of the paper's Table I (and "<tier>/<policy>
+    pooled" rows where a policy ran more seed series: `columns`)."""
+    out = {}
+    for key, tier, policy, rs in columns(results):
         n = len(rs)
-        row: dict = {"tier": tier, "policy": policy, "rollouts": n}
+        seeds = sorted({series(r) for r in rs})
+        row: dict = {"tier": tier, "policy": policy, "rollouts": n, "seeds_from": seeds,
+                     "pooled": key.endswith(" pooled")}
         k0 = tier
         for K in range(1, k0 + 1):
             times = [t for r in rs if (t := first_time_at_most(r["knots_over_time"], r.get("knots_initial", k0) - K)) is not None
@@ -82,7 +107,7 @@ def table_i(results: list[dict], time_limit_s: float = 900.0) -> dict:
         row["verification_time_s"] = _mean_sd([r["done_time_s"] for r in ver])
         row["failures"] = {f: sum(r.get("failure_mode") == f for r in rs) for f in "ABCD"}
         row["wall_time_s"] = _mean_sd([r["wall_time_s"] for r in rs])
-        out[f"{tier}/{policy}"] = row
+        out[key] = row
     return out
 
 
@@ -100,7 +125,8 @@ def markdown(table: dict) -> str:
     actions as mean ± sd."""
     cols = list(table.values())
     paper = [PAPER_TABLE_I.get((str(c["tier"]), c["policy"]), {}) for c in cols]
-    head = "| | " + " | ".join(f"Tier {c['tier']} {c['policy']} | paper" for c in cols) + " |"
+    head = "| | " + " | ".join(f"Tier {c['tier']} {c['policy']}{' pooled' if c.get('pooled') else ''} | paper"
+                               for c in cols) + " |"
     sep = "|---" * (2 * len(cols) + 1) + "|"
     lines = [head, sep]
     kmax = max((c["tier"] for c in cols), default=0)
@@ -122,7 +148,16 @@ def markdown(table: dict) -> str:
     return "\n".join(lines) + ("\n\nRates with their 95% Wilson intervals; times and actions as mean ± sd over the "
                                "rollouts that got there. \"paper\": Table I of the paper, the physical robot, 12 rollouts "
                                "each. Failure modes (the paper's): A timeout, B cable or knot out of the reachable "
-                               "workspace, C false termination, D system error.\n")
+                               "workspace, C false termination, D system error." + _series_note(cols) + "\n")
+
+
+def _series_note(cols: list[dict]) -> str:
+    pooled = [c for c in cols if c.get("pooled")]
+    if not pooled:
+        return ""
+    seeds = ", ".join(f"{s:,}" for s in pooled[0]["seeds_from"])
+    return (f" Each column but the pooled ones is the first seed series (world seeds from {cols[0]['seeds_from'][0]:,}),"
+            f" the same states for every policy; a pooled column holds all of its policy's rollouts (seeds from {seeds}).")
 
 
 def knots_curve(r: dict, grid: list[float]) -> list[float]:
@@ -147,12 +182,14 @@ def plot_knots_over_time(results: list[dict], path: str, time_limit_s: float = 9
     grid = [time_limit_s * i / 300 for i in range(301)]
     fig, axes = plt.subplots(1, len(tiers), figsize=(5 * len(tiers), 3.6), squeeze=False)
     for ax, tier in zip(axes[0], tiers):
-        top = float(tier)
-        for policy in sorted({r["policy"] for r in results if r["tier"] == tier}):
-            rs = [r for r in results if r["tier"] == tier and r["policy"] == policy]
+        top, colours = float(tier), {}
+        for key, _, policy, rs in [c for c in columns(results) if c[1] == tier]:
             curves = [knots_curve(r, grid) for r in rs]
             mean = [statistics.fmean(c[i] for c in curves) for i in range(len(grid))]
-            ax.plot(grid, mean, label=f"{policy} (n={len(rs)})")
+            pooled = key.endswith(" pooled")
+            (line,) = ax.plot(grid, mean, linestyle="--" if pooled else "-", color=colours.get(policy),
+                              label=f"{policy}{' pooled' if pooled else ''} (n={len(rs)})")
+            colours.setdefault(policy, line.get_color())  # a pooled curve in its policy's colour
             top = max(top, max(mean))
         ax.set_title(f"Tier {tier}: average knots over time")
         ax.set_xlabel("robot time (s)")

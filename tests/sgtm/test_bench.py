@@ -38,6 +38,24 @@ def test_table_i_counts_knots_untangled_verification_and_failures():
     assert "| Verification | **1/1 (0.21-1.00)** | - | **1/3 (0.06-0.79)** | 7/12 |" in md
 
 
+def test_a_second_seed_series_is_pooled_beside_the_shared_one(tmp_path):
+    from sgtm.metrics import plot_knots_over_time
+
+    shared = [result(1, p, [[0, 1], [40, 0]], True, None, seed=1_000_000 + i) for p in ("sgtm1", "sgtm2") for i in range(2)]
+    more = [result(1, "sgtm2", [[0, 1], [900, 1]], False, "A", seed=2_000_000 + i) for i in range(2)]
+    t = table_i(shared + more)
+    assert list(t) == ["1/sgtm1", "1/sgtm2", "1/sgtm2 pooled"]
+    # the sgtm2 column holds the states sgtm1 saw; the pooled one all four
+    assert (t["1/sgtm2"]["rollouts"], t["1/sgtm2"]["verified"], t["1/sgtm2"]["seeds_from"]) == (2, 2, [1_000_000])
+    pooled = t["1/sgtm2 pooled"]
+    assert (pooled["rollouts"], pooled["verified"], pooled["seeds_from"], pooled["pooled"]) == (4, 2, [1_000_000, 2_000_000], True)
+    md = markdown(t)
+    assert "Tier 1 sgtm2 pooled | paper" in md and "**2/4 (0.15-0.85)** | 7/12" in md and "seeds from 1,000,000, 2,000,000" in md
+    assert "pooled" not in markdown(table_i(shared))
+    plot_knots_over_time(shared + more, str(tmp_path / "k.png"))
+    assert (tmp_path / "k.png").stat().st_size > 0
+
+
 def test_wilson_intervals():
     from sgtm.metrics import wilson
 
