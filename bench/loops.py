@@ -25,16 +25,23 @@ from schemas import messages as m  # noqa: E402
 
 
 def rollouts(path: str) -> list[dict]:
-    """The decisions of each rollout in a recording, per cell in order."""
-    out, current = [], {}
+    """The decisions of each rollout in a recording, per cell in order, with the tier, seed and
+    policy of the cell's last rollout status before them (None where none was recorded)."""
+    out, current, told = [], {}, {}
     for r in Recording(path):
         p = keys.parse(r.key)
+        if p is not None and p[1:] == ("orchestrator", "status"):
+            s = codec.decode(r.data, m.RolloutStatus)
+            told[p[0]] = (s.tier, s.seed, s.policy)
+            continue
         if p is None or p[1:] != ("orchestrator", "decision"):
             continue
         d = codec.decode(r.data, m.PolicyDecision)
         cell = p[0]
         if cell not in current or d.step < current[cell]["decisions"][-1].step:
-            current[cell] = {"recording": path, "cell": cell, "decisions": []}
+            tier, seed, policy = told.get(cell, (None, None, None))
+            current[cell] = {"recording": path, "cell": cell, "tier": tier, "seed": seed, "policy": policy,
+                             "decisions": []}
             out.append(current[cell])
         current[cell]["decisions"].append(d)
     return out
@@ -69,18 +76,20 @@ def main(argv=None) -> int:
         for ro in rollouts(path):
             actions = [d for d in ro["decisions"] if d.primitive]
             worst, at = worst_window(actions, args.window)
-            rows.append({"recording": Path(path).name, "cell": ro["cell"], "actions": len(actions),
+            rows.append({"recording": Path(path).name, "cell": ro["cell"], "tier": ro["tier"], "seed": ro["seed"],
+                         "policy": ro["policy"], "actions": len(actions),
                          "on_a_knot": sum(d.knot_box is not None for d in actions),
                          "loop_breaks": sum(d.branch.startswith("loop:") for d in ro["decisions"]),
                          "worst_in_window": worst, "window_from_step": at})
     if args.json:
         print(json.dumps(rows, indent=1))
     else:
-        print(f"{'recording':<28} {'cell':<10} {'actions':>7} {'on knot':>7} {'loop breaks':>11} "
-              f"{'most on one unchanged knot in ' + str(args.window):>34} {'from step':>9}")
+        print(f"{'recording':<28} {'cell':<10} {'tier':>4} {'seed':>8} {'policy':<8} {'actions':>7} {'on knot':>7} "
+              f"{'loop breaks':>11} {'most on one unchanged knot in ' + str(args.window):>34} {'from step':>9}")
         for r in rows:
-            print(f"{r['recording']:<28} {r['cell']:<10} {r['actions']:>7} {r['on_a_knot']:>7} {r['loop_breaks']:>11} "
-                  f"{r['worst_in_window']:>34} {r['window_from_step']:>9}")
+            print(f"{r['recording']:<28} {r['cell']:<10} {r['tier'] or '-':>4} {r['seed'] or '-':>8} {r['policy'] or '-':<8} "
+                  f"{r['actions']:>7} {r['on_a_knot']:>7} {r['loop_breaks']:>11} {r['worst_in_window']:>34} "
+                  f"{r['window_from_step']:>9}")
     return 0
 
 
