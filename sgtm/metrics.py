@@ -65,8 +65,8 @@ def series(r: dict) -> int:
     return r["seed"] // SEED_SERIES * SEED_SERIES
 
 
-def columns(results: list[dict]) -> list[tuple[str, int, str, list[dict]]]:
-    """Table I's columns as (key, tier, policy, rollouts): each tier and policy over its first
+def columns(results: list[dict]) -> list[tuple[str, int, str, bool, list[dict]]]:
+    """Table I's columns as (key, tier, policy, pooled, rollouts): each tier and policy over its first
     seed series, the one every policy shares, so the columns compare the same world states; and
     where a policy has more series (its rollouts on seeds from 2,000,000), one pooled column
     over all of them, keyed "<tier>/<policy> pooled"."""
@@ -77,9 +77,9 @@ def columns(results: list[dict]) -> list[tuple[str, int, str, list[dict]]]:
     out = []
     for (tier, policy), rs in sorted(groups.items()):
         own = [r for r in rs if series(r) == first] or rs
-        out.append((f"{tier}/{policy}", tier, policy, own))
+        out.append((f"{tier}/{policy}", tier, policy, False, own))
         if len(own) < len(rs):
-            out.append((f"{tier}/{policy} pooled", tier, policy, rs))
+            out.append((f"{tier}/{policy} pooled", tier, policy, True, rs))
     return out
 
 
@@ -87,11 +87,10 @@ def table_i(results: list[dict], time_limit_s: float = 900.0) -> dict:
     """{"<tier>/<policy>": row} with the rows of the paper's Table I (and "<tier>/<policy>
     pooled" rows where a policy ran more seed series: `columns`)."""
     out = {}
-    for key, tier, policy, rs in columns(results):
+    for key, tier, policy, pooled, rs in columns(results):
         n = len(rs)
         seeds = sorted({series(r) for r in rs})
-        row: dict = {"tier": tier, "policy": policy, "rollouts": n, "seeds_from": seeds,
-                     "pooled": key.endswith(" pooled")}
+        row: dict = {"tier": tier, "policy": policy, "rollouts": n, "seeds_from": seeds, "pooled": pooled}
         k0 = tier
         for K in range(1, k0 + 1):
             times = [t for r in rs if (t := first_time_at_most(r["knots_over_time"], r.get("knots_initial", k0) - K)) is not None
@@ -156,7 +155,8 @@ def _series_note(cols: list[dict]) -> str:
     if not pooled:
         return ""
     seeds = ", ".join(f"{s:,}" for s in pooled[0]["seeds_from"])
-    return (f" Each column but the pooled ones is the first seed series (world seeds from {cols[0]['seeds_from'][0]:,}),"
+    first = min(c["seeds_from"][0] for c in cols)
+    return (f" Each column but the pooled ones is the first seed series (world seeds from {first:,}),"
             f" the same states for every policy; a pooled column holds all of its policy's rollouts (seeds from {seeds}).")
 
 
@@ -181,12 +181,12 @@ def plot_knots_over_time(results: list[dict], path: str, time_limit_s: float = 9
     tiers = sorted({r["tier"] for r in results})
     grid = [time_limit_s * i / 300 for i in range(301)]
     fig, axes = plt.subplots(1, len(tiers), figsize=(5 * len(tiers), 3.6), squeeze=False)
+    cols = columns(results)
     for ax, tier in zip(axes[0], tiers):
         top, colours = float(tier), {}
-        for key, _, policy, rs in [c for c in columns(results) if c[1] == tier]:
+        for _, _, policy, pooled, rs in [c for c in cols if c[1] == tier]:
             curves = [knots_curve(r, grid) for r in rs]
             mean = [statistics.fmean(c[i] for c in curves) for i in range(len(grid))]
-            pooled = key.endswith(" pooled")
             (line,) = ax.plot(grid, mean, linestyle="--" if pooled else "-", color=colours.get(policy),
                               label=f"{policy}{' pooled' if pooled else ''} (n={len(rs)})")
             colours.setdefault(policy, line.get_color())  # a pooled curve in its policy's colour
