@@ -9,6 +9,10 @@ often DONE would be said over a knotted cable (false termination) and how often 
 withheld from an untangled one. Tune on `sgtm bench --calibration` rollouts (training seeds),
 never on evaluation seeds.
 
+It also counts the DONEs the policy said, by what its traced topology said at the time (as
+recorded in the decision): proved the cable unknotted, proved nothing (no whole-cable trace, or
+a reading that a knot could hide in), or was not run (`sgtm2-u`), each right or over a knot.
+
 --traced-topology also runs the policy's second check on the last view of each verification
 (orchestrator/traced_topology.py, with the tracing service's code in process) and counts,
 at the policy's `done_below`, the false DONEs it withholds and the untangled cables it calls
@@ -35,7 +39,7 @@ from schemas.messages import AnyMessage  # noqa: E402
 
 
 def verifications(path: str, topology_check: bool = False, shallow_deg: float = 0.0, tracer=None) -> list[dict]:
-    out, views, truth, active, frames, last, seen = [], [], None, False, {}, None, {}
+    out, views, truth, active, frames, last, seen, policy = [], [], None, False, {}, None, {}, None
     for r in Recording(path):
         p = keys.parse(r.key)
         if p is None:
@@ -43,6 +47,8 @@ def verifications(path: str, topology_check: bool = False, shallow_deg: float = 
         x = codec.decode(r.data, AnyMessage)
         if isinstance(x, m.GroundTruth):
             truth = x
+        elif isinstance(x, m.RolloutStatus):
+            policy = x.policy
         elif isinstance(x, m.CameraFrame) and topology_check:
             seen = {(x.seq, x.digest): x}  # the latest frame sensing sent: what a FrameRef refers to
         elif isinstance(x, m.DetectRequest) and active and topology_check:
@@ -52,7 +58,8 @@ def verifications(path: str, topology_check: bool = False, shallow_deg: float = 
             if x.branch == "no-knot:incremental-reidemeister":
                 active, views = True, []
             elif active and x.branch.startswith("no-knot:"):
-                v = {"views": views, "knots": truth.knots if truth else None, "branch": x.branch}
+                v = {"views": views, "knots": truth.knots if truth else None, "branch": x.branch, "policy": policy,
+                     "decided_by": recorded_check(x.detail) if x.branch == "no-knot:done" else None}
                 if topology_check and last is not None and last.id in frames:
                     t = traced(frames[last.id], last, shallow_deg, tracer)
                     v["traced_knots"] = None if t is None else t.knots
@@ -63,6 +70,23 @@ def verifications(path: str, topology_check: bool = False, shallow_deg: float = 
             views.append(max((b.score for b in x.boxes if b.cls == "knot"), default=0.0))
             last = x
     return out
+
+
+RECORDED_CHECKS = ("proved unknotted", "no whole-cable trace", "trace proved nothing", "no traced topology")
+
+
+def recorded_check(detail: str) -> str:
+    """What the traced topology said when the policy said DONE, from its decision's detail
+    (orchestrator/policy.py `_verify`, orchestrator/traced_topology.py `summary`): one of
+    RECORDED_CHECKS."""
+    if "no whole-cable trace" in detail:
+        return "no whole-cable trace"
+    if "traced topology:" not in detail:
+        return "no traced topology"
+    doubts = ("closures disagree", "the other way round unproven", "a knot if they go the other way")
+    if " 0 knot(s)" in detail and not any(d in detail for d in doubts):
+        return "proved unknotted"
+    return "trace proved nothing"
 
 
 def traced(frame: m.CameraFrame, det: m.DetectResult, shallow_deg: float = 0.0, tracer=None):
@@ -101,8 +125,8 @@ def main() -> int:
                          f"(default: the tracer's, {TracerConfig().trail_run_mm:g}; 0: as before)")
     a = ap.parse_args()
     tracer = Tracer(TracerConfig(trail_run_mm=a.trail_run_mm))
-    vs = [v for f in a.files for v in verifications(f, a.traced_topology, a.shallow_crossing_deg, tracer)
-          if len(v["views"]) > 1]
+    every = [v for f in a.files for v in verifications(f, a.traced_topology, a.shallow_crossing_deg, tracer)]
+    vs = [v for v in every if len(v["views"]) > 1]
     for v in vs:
         v["p_knot"] = knot_probability(v["views"])
     knotted = [v for v in vs if v["knots"]]
@@ -112,6 +136,14 @@ def main() -> int:
         rows.append({"done_below": thr,
                      "false_done": sum(v["p_knot"] < thr for v in knotted), "knotted": len(knotted),
                      "withheld": sum(v["p_knot"] >= thr for v in clean), "untangled": len(clean)})
+    said = [v for v in every if v["decided_by"]]
+    done_by = []
+    for pol in sorted({str(v["policy"]) for v in said}):
+        for c in RECORDED_CHECKS:
+            these = [v for v in said if str(v["policy"]) == pol and v["decided_by"] == c]
+            if these:
+                done_by.append({"policy": pol, "traced topology": c, "done": len(these),
+                                "over a knot": sum(bool(v["knots"]) for v in these)})
     topo = None
     if a.traced_topology:
         from orchestrator.policy import POLICIES
@@ -130,12 +162,16 @@ def main() -> int:
                 "proved_untangled": sum(1 for v in clean if v.get("traced_proof")),
                 "shallow_crossing_deg": a.shallow_crossing_deg, "trail_run_mm": a.trail_run_mm}
     if a.json:
-        print(json.dumps({"verifications": vs, "table": rows, "traced_topology": topo}))
+        print(json.dumps({"verifications": vs, "table": rows, "done_by": done_by, "traced_topology": topo}))
         return 0
     print(f"{len(vs)} verifications: {len(knotted)} over a knotted cable, {len(clean)} over an untangled one")
     print("| done_below | DONE over knots (false termination) | DONE withheld from untangled |\n|---|---|---|")
     for r in rows:
         print(f"| {r['done_below']} | {r['false_done']}/{r['knotted']} | {r['withheld']}/{r['untangled']} |")
+    print(f"\nthe {len(said)} DONEs said, by what the traced topology said then (as recorded):")
+    print("| policy | traced topology | DONE | right | over a knot (C) |\n|---|---|---|---|---|")
+    for r in done_by:
+        print(f"| {r['policy']} | {r['traced topology']} | {r['done']} | {r['done'] - r['over a knot']} | {r['over a knot']} |")
     if topo:
         t = topo
         print(f"\ntraced topology on the last view of each verification (done_below {t['done_below']}; "

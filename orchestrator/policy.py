@@ -65,6 +65,15 @@ class StepOutcome:
     decision: m.PolicyDecision
     done: bool = False
     primitives: list[str] = field(default_factory=list)  # the command types executed
+    refused: str = ""  # why the motion service refused the step's last command, if it did
+
+
+def refused_for_reach(reason: str) -> bool:
+    """A refusal because an arm cannot reach one of the command's points by the motion
+    service's exact inverse kinematics, or the arms cannot stand apart as asked: the reach map
+    the policy plans with (`reachable`) approximates that test and says yes to a few points
+    near the edge of reach that it refuses."""
+    return reason.startswith("refused") and ("joint limits" in reason or "within reach" in reason)
 
 
 class EndsTogether(Exception):
@@ -193,7 +202,18 @@ class Policy:
         out = StepOutcome(d, primitives=[r.primitive for r in results if r.status == "ok"])
         if results and results[-1].status != "ok":
             out.decision = replace(d, detail=f"{d.detail}; motion: {results[-1].reason}")
+            out.refused = results[-1].reason
         return out
+
+    def _unless_out_of_reach(self, frame, knot: m.Box, out: StepOutcome, detail: str, unc: dict) -> StepOutcome:
+        """An untangling the motion service refused as out of an arm's reach: the knot is out
+        of reach, so it is dragged toward the middle now, as one the reach map places out of
+        reach is (the next step, seeing the same view, would ask for the same grasps: a
+        rollout stopped after three such steps with nothing done)."""
+        if out.primitives or not refused_for_reach(out.refused):
+            return out
+        cmd = self._knot_exposure(frame, knot) or self._boundary_exposure(frame)
+        return self._act("knot-out-of-reach:exposure", cmd, f"{detail}; motion: {out.refused}", **unc)
 
     def _untangle(self, frame, ends, knots, possible, seen) -> StepOutcome:
         traces = [(e, self.cell.trace(frame, centre(e.box), "knot", knots, possible)) for e in ends]
@@ -227,9 +247,11 @@ class Policy:
             # the ablation dilates on uncertain traces and networks too
             branch = "certain:cage-pinch" if t.status == "TRACE_CERTAIN" and cp.status == "NETWORK_CERTAIN" \
                 else "uncertain-ignored:cage-pinch"
-            return self._dilate(branch, cage, pinch, t.length_m, detail, unc)
-        cmd = m.PartialCagePinchDilation(id="", cage=tuple(cage), pinch=tuple(pinch))
-        return self._act("network-uncertain:partial-cage-pinch", cmd, detail, **unc)
+            out = self._dilate(branch, cage, pinch, t.length_m, detail, unc)
+        else:
+            cmd = m.PartialCagePinchDilation(id="", cage=tuple(cage), pinch=tuple(pinch))
+            out = self._act("network-uncertain:partial-cage-pinch", cmd, detail, **unc)
+        return self._unless_out_of_reach(frame, knot, out, detail, unc)
 
     def _break_loop(self, frame, ends, knot, n_knots: int, partial: bool, cage, pinch, traced_m: float,
                     detail: str, unc: dict) -> StepOutcome:
@@ -243,7 +265,8 @@ class Policy:
         self.loop.broke(knot.box, n_knots)
         detail = f"{detail}; acted on {self.loop.repeats(knot.box, n_knots)} times with nothing changed (loop {n + 1})"
         if n == 0 and partial and pairing_reaches(cage, pinch):
-            return self._dilate("loop:cage-pinch", cage, pinch, traced_m, detail, unc)
+            return self._unless_out_of_reach(frame, knot, self._dilate("loop:cage-pinch", cage, pinch, traced_m, detail, unc),
+                                             detail, unc)
         self._acted_on = None  # what follows does not act on the knot
         if knot.score < 0.99:  # a sub-threshold box (a doubt, a traced knot): let it go while nothing changes
             self.ignored.append(knot.box)

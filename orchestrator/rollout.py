@@ -203,6 +203,8 @@ def failure_mode(state: str, done: bool, untangled: bool | None, in_time: bool, 
         return None
     if done and not untangled:
         return "C"
+    if done:  # untangled and verified, but after the time limit: a timeout, wherever the cable lies
+        return "A"
     if final is not None:
         knot_out = bool(final.knot_list) and not pixels.within_reach(np.array([k.cage for k in final.knot_list])).all()
         if final.outside_workspace >= 0.5 or knot_out:

@@ -107,7 +107,7 @@ class Sgtm1Policy(Policy):
             if r.status == "ok" or "stand" not in r.reason or sep - 0.05 < self.cfg.min_separation_m:
                 break
             sep -= 0.05
-        return self._outcome(d, [r])
+        return self._unless_out_of_reach(frame, knot, self._outcome(d, [r]), detail, {})
 
     # --- termination: the physical trace ------------------------------------------------------
 

@@ -303,6 +303,37 @@ def test_a_refused_command_is_no_action():
     assert out.primitives == [] and not out.done and "out of reach" in out.decision.detail
 
 
+def refuse_untangling_for_reach(cmd):
+    """Motion whose exact IK refuses every untangling (the reach map said yes) and runs the rest."""
+    tag = cmd.__struct_config__.tag
+    if tag in ("CagePinchDilation/1", "PartialCagePinchDilation/1", "CageCageDilation/1"):
+        return m.PrimitiveResult(id="", primitive=tag, status="error", reason="refused: pinch point [-0.377, 0.012, "
+                                 "0.004] out of the right arm's joint limits (nearest tool pose 20 mm off, tilted 1 deg)")
+    return m.PrimitiveResult(id="", primitive=tag, status="ok")
+
+
+def test_an_untangling_refused_as_out_of_reach_drags_the_knot_toward_the_middle_in_the_same_step():
+    for status, kind in (("NETWORK_CERTAIN", m.CagePinchDilation), ("NETWORK_UNCERTAIN", m.PartialCagePinchDilation)):
+        cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END, KNOT]], traces=[trace(), trace()],
+                            cagepinch=cp_result(status), motion=refuse_untangling_for_reach)
+        out = step(cell)
+        assert [type(c) for c in cell.commands] == [kind, m.Exposure], status
+        assert out.primitives == ["Exposure/1"] and out.decision.branch == "knot-out-of-reach:exposure"
+        assert "joint limits" in out.decision.detail
+        assert [d.branch for d in cell.decisions][0] != "knot-out-of-reach:exposure"  # the refused one is published too
+        pull = np.subtract(cell.commands[1].target[:2], cell.commands[1].grasp[:2])
+        assert pull[1] < -0.05 and abs(pull[0]) < 0.03  # the knot (y = 0.05) dragged toward the middle (y = -0.05)
+
+
+def test_an_untangling_refused_otherwise_is_no_action():
+    def refuse(cmd):
+        return m.PrimitiveResult(id="", primitive=cmd.__struct_config__.tag, status="error", reason="refused: lift 0.3 m outside [0, 0.2] m")
+    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END, KNOT]], traces=[trace(), trace()],
+                        cagepinch=cp_result(), motion=refuse)
+    out = step(cell)
+    assert len(cell.commands) == 1 and out.primitives == [] and "lift 0.3 m" in out.decision.detail
+
+
 def test_uncertain_network_partial_dilation_and_ablation_full():
     for policy, kind, members in (("sgtm2", m.PartialCagePinchDilation, 0), ("sgtm2-u", m.CagePinchDilation, 1)):
         cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END, KNOT]], traces=[trace(), trace()],

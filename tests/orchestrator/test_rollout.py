@@ -300,3 +300,20 @@ def test_sigterm_to_sgtm_run_stops_the_services_it_started(tmp_path):
     while processes_on(endpoint) and time.monotonic() - t0 < 30:
         time.sleep(0.2)
     assert not processes_on(endpoint), "services left running after SIGTERM"
+
+
+def test_failure_modes_follow_the_paper():
+    from msgspec.structs import replace
+
+    from orchestrator.rollout import failure_mode
+    from schemas import messages as m
+
+    spread = m.GroundTruth(seq=0, sim_time_s=0.0, knots=0, knots_agreed=True, untangled=True,
+                           endpoints=[(0.0, 0.0, 0.0)] * 2, outside_workspace=0.8, knot_list=[])
+    assert failure_mode("done", True, True, True, spread) is None  # verified in time
+    assert failure_mode("done", True, False, True, spread) == "C"  # DONE over a knot
+    assert failure_mode("done", True, True, False, spread) == "A"  # verified after the limit: a timeout, not B
+    assert failure_mode("timeout", False, True, False, spread) == "B"  # the cable left the workspace
+    assert failure_mode("timeout", False, False, False, replace(spread, outside_workspace=0.0)) == "A"
+    assert failure_mode("error", False, None, False, None) == "D"
+    assert failure_mode("timeout", False, None, False, None) == "A"  # no ground truth: what the policy saw

@@ -11,8 +11,8 @@ from orchestrator.config import POLICIES, policy_config
 from orchestrator.rollout import make_policy
 from orchestrator.sgtm1 import Sgtm1Policy
 from schemas import messages as m
-from tests.orchestrator.test_policy import CABLE, KNOT, LEFT_END, RIGHT_END, ScriptedCell, cp_result, synthetic_frame, \
-    trace, whole_cable_traces
+from tests.orchestrator.test_policy import CABLE, KNOT, LEFT_END, RIGHT_END, ScriptedCell, cp_result, refuse_untangling_for_reach, \
+    synthetic_frame, trace, whole_cable_traces
 
 
 def slide_motion(**outcome):
@@ -41,6 +41,14 @@ def test_a_knot_is_untangled_cage_cage_whatever_the_trace_and_network_say():
     assert cmd.separation_m >= 0.4 + POLICIES["sgtm1"].separation_margin_m - 1e-9  # the shorter trace's length
     assert cell.cp_members == [0]  # one network, its points not gated
     assert out.decision.knot_box == KNOT.box and out.decision.knots_seen == 1
+
+
+def test_a_cage_cage_refused_as_out_of_reach_drags_the_knot_toward_the_middle():
+    cell = ScriptedCell(synthetic_frame(CABLE), [[LEFT_END, RIGHT_END, KNOT]], traces=[trace(), trace()],
+                        cagepinch=cp_result(), motion=refuse_untangling_for_reach)
+    out = policy(cell).step(0)
+    assert [type(c) for c in cell.commands] == [m.CageCageDilation, m.Exposure]
+    assert out.primitives == ["Exposure/1"] and out.decision.branch == "knot-out-of-reach:exposure"
 
 
 def test_no_knot_lays_out_low_then_traces_physically_and_the_end_through_is_done():
