@@ -1,6 +1,7 @@
 """How sure is DONE? The verification views of recorded rollouts against the world's truth.
 
     python bench/verify_views.py DIR/recordings/*.mcap [--json] [--traced-topology [--shallow-crossing-deg DEG] [--trail-run-mm MM]]
+    python bench/verify_views.py DIR/recordings/*.mcap --physical-traces [--json]
 
 For every incremental Reidemeister move in the recordings (the policy's verification), the
 highest calibrated knot score of each view, their combination P(knot) = 1 - prod(1 - p_i),
@@ -12,6 +13,10 @@ never on evaluation seeds.
 It also counts the DONEs the policy said, by what its traced topology said at the time (as
 recorded in the decision): proved the cable unknotted, proved nothing (no whole-cable trace, or
 a reading that a knot could hide in), or was not run (`sgtm2-u`), each right or over a knot.
+
+--physical-traces counts SGTM 1.0's termination check instead: each PhysicalTrace in the
+recordings by the true knot count when it was sent and how it ended (a knot caught at the
+cage, the far end through it, or neither).
 
 --traced-topology also runs the policy's second check on the last view of each verification
 (orchestrator/traced_topology.py, with the tracing service's code in process) and counts,
@@ -72,6 +77,41 @@ def verifications(path: str, topology_check: bool = False, shallow_deg: float = 
     return out
 
 
+def physical_traces(path: str) -> list[dict]:
+    """Each PhysicalTrace of a recording: the true knot count when it was sent (None before any
+    ground truth) and how it ended, "stopped" (a knot caught at the cage), "end" (the far end
+    through the cage) or "neither"; refused ones are left out."""
+    out, truth, sent = [], None, {}
+    for r in Recording(path):
+        p = keys.parse(r.key)
+        if p is None or p[1] != "motion":
+            continue
+        x = codec.decode(r.data, AnyMessage)
+        if isinstance(x, m.GroundTruth):
+            truth = x
+        elif isinstance(x, m.PhysicalTrace):
+            sent[x.id] = truth.knots if truth else None
+        elif isinstance(x, m.PrimitiveResult) and x.id in sent and x.slide is not None:
+            how = "stopped" if x.slide.stopped else "end" if x.slide.reached_end else "neither"
+            out.append({"knots": sent.pop(x.id), "ended": how})
+    return out
+
+
+def main_physical(files: list[str], as_json: bool) -> int:
+    ts = [t for f in files for t in physical_traces(f)]
+    rows = [{"cable": c, **{how: sum(1 for t in ts if (bool(t["knots"]) == (c == "knotted")) and t["ended"] == how)
+                            for how in ("stopped", "end", "neither")}}
+            for c in ("knotted", "untangled")]
+    if as_json:
+        print(json.dumps({"physical_traces": ts, "table": rows}))
+        return 0
+    print(f"{len(ts)} physical traces, by the true knots when each was sent:")
+    print("| cable | a knot caught at the cage | the far end through (DONE) | neither |\n|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['cable']} | {r['stopped']} | {r['end']} | {r['neither']} |")
+    return 0
+
+
 RECORDED_CHECKS = ("proved unknotted", "no whole-cable trace", "trace proved nothing", "no traced topology")
 
 
@@ -113,6 +153,7 @@ def main() -> int:
     ap.add_argument("files", nargs="+")
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--traced-topology", action="store_true", help="also run the traced-topology check (slower)")
+    ap.add_argument("--physical-traces", action="store_true", help="instead: count SGTM 1.0's physical traces by the truth")
     from orchestrator.policy import POLICIES, knot_probability
 
     ap.add_argument("--shallow-crossing-deg", type=float, default=POLICIES["sgtm2"].shallow_crossing_deg, metavar="DEG",
@@ -124,6 +165,8 @@ def main() -> int:
                     help="with --traced-topology: how far a whole-cable trace may run along its own trail "
                          f"(default: the tracer's, {TracerConfig().trail_run_mm:g}; 0: as before)")
     a = ap.parse_args()
+    if a.physical_traces:
+        return main_physical(a.files, a.json)
     tracer = Tracer(TracerConfig(trail_run_mm=a.trail_run_mm))
     every = [v for f in a.files for v in verifications(f, a.traced_topology, a.shallow_crossing_deg, tracer)]
     vs = [v for v in every if len(v["views"]) > 1]

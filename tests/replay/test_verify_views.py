@@ -88,3 +88,35 @@ def test_the_dones_said_are_counted_by_what_the_traced_topology_said_then(tmp_pa
     assert rows == {"proved unknotted": ("sgtm2", 2, 1), "no whole-cable trace": ("sgtm2", 2, 1),
                     "trace proved nothing": ("sgtm2", 1, 1)}
     assert vv.recorded_check("P(knot) 0.00 < 0.5 over 1 view(s) (max knot scores 0.00)") == "no traced topology"
+
+
+def test_physical_traces_are_counted_by_the_truth_when_they_were_sent(tmp_path, monkeypatch, capsys):
+    import json
+    import sys
+
+    rec = tmp_path / "traces.mcap"
+    sink, t = McapSink(str(rec)), [0]
+
+    def put(key: str, msg) -> None:
+        t[0] += 1_000_000
+        sink.write(f"sgtm/c/{key}", codec.encode(msg), t[0], t[0])
+
+    for i, (knots, stopped, end) in enumerate(((1, True, False), (1, False, False), (0, False, True), (1, False, True))):
+        put("motion/truth", m.GroundTruth(seq=i, sim_time_s=0.0, knots=knots, knots_agreed=True, knot_list=[],
+                                          endpoints=[(-0.3, 0.0, 0.0), (0.3, 0.0, 0.0)], untangled=not knots))
+        put("motion/req", m.PhysicalTrace(id=f"p{i}", hold=(0.2, 0.0, 0.01), cage=(0.13, 0.0, 0.01)))
+        put("motion/truth", m.GroundTruth(seq=i, sim_time_s=1.0, knots=0, knots_agreed=True, knot_list=[],
+                                          endpoints=[(-0.3, 0.0, 0.0), (0.3, 0.0, 0.0)], untangled=True))
+        put("motion/rep", m.PrimitiveResult(id=f"p{i}", primitive="PhysicalTrace/1", status="ok",
+                                            slide=m.SlideOutcome(length_m=1.0, stopped=stopped, reached_end=end,
+                                                                 point=(0.13, 0.0, 0.04))))
+    put("motion/req", m.PhysicalTrace(id="refused", hold=(0.2, 0.0, 0.01), cage=(0.13, 0.0, 0.01)))
+    put("motion/rep", m.PrimitiveResult(id="refused", primitive="PhysicalTrace/1", status="error", reason="refused: no room"))
+    sink.close()
+    vv = bench()
+    assert [(x["knots"], x["ended"]) for x in vv.physical_traces(str(rec))] == [
+        (1, "stopped"), (1, "neither"), (0, "end"), (1, "end")]  # the truth when sent, not after
+    monkeypatch.setattr(sys, "argv", ["verify_views", str(rec), "--physical-traces", "--json"])
+    assert vv.main() == 0
+    rows = {r["cable"]: (r["stopped"], r["end"], r["neither"]) for r in json.loads(capsys.readouterr().out)["table"]}
+    assert rows == {"knotted": (1, 1, 1), "untangled": (0, 1, 0)}
