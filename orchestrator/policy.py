@@ -72,7 +72,7 @@ def refused_for_reach(reason: str) -> bool:
     """A refusal because an arm cannot reach one of the command's points by the motion
     service's exact inverse kinematics, or the arms cannot stand apart as asked: the reach map
     the policy plans with (`reachable`) approximates that test and says yes to a few points
-    near the edge of reach that it refuses."""
+    near the edge of reach that the inverse kinematics refuses."""
     return reason.startswith("refused") and ("joint limits" in reason or "within reach" in reason)
 
 
