@@ -35,7 +35,7 @@ from services.nets import set_threads  # noqa: E402
 from services.vision.boxes import area, iou  # noqa: E402
 from services.world.camera import Camera  # noqa: E402
 from services import topology  # noqa: E402
-from services.world.truth import ground_truth, knot_box, knot_crossings  # noqa: E402
+from services.world.truth import crossing_box_px, ground_truth, knot_crossings  # noqa: E402
 from services.world.world import World  # noqa: E402
 from sgtm.seeds import EVAL_SEED_START  # noqa: E402
 
@@ -76,18 +76,11 @@ def frames_with_truth(path: str, training_seeds: bool, every: int, world, cam):
 
 
 def crossing_box(points: np.ndarray, arc, project, cr=None):
-    """Pixel box round the knot's own crossings (on the over strand), padded as the arc's box
-    is (services/world/truth.py `knot_box`, given the crossings as its points); None for a
-    knot without one."""
+    """Pixel box round the knot's own crossings (services/world/truth.py `crossing_box_px`, the
+    box `--knot-boxes crossings` labels draw); None for a knot without one."""
     P = np.asarray(points, float)
     kc = knot_crossings(P, tuple(arc), cr)
-    if len(kc) == 0:
-        return None
-    s = kc.s_over
-    i = np.clip(np.floor(s).astype(int), 0, len(P) - 2)
-    f = (s - i)[:, None]
-    X = P[i] * (1 - f) + P[i + 1] * f
-    return knot_box(X, (0, len(X) - 1), project)
+    return crossing_box_px(project(P), list(zip(kc.s_over, kc.s_under)))
 
 
 def in_view(box, w: int, h: int) -> bool:

@@ -10,7 +10,8 @@ and labelled from the ground truth, projected through the camera's true pose:
     DIR/images/000000.png        RGB (at the working scale)
     DIR/depth/000000.png         depth in mm, uint16
     DIR/annotations.json         COCO: endpoint and knot boxes
-    DIR/labels.jsonl             per frame: endpoints (pixel, visible), knots (box, kind, cage
+    DIR/labels.jsonl             per frame: endpoints (pixel, visible), knots (box, the box round
+                                 its arc and the box round its own crossings, kind, cage
                                  and pinch pixels and points, endpoint it is adjacent to, tail
                                  length), the ordered centre-line pixels with the over/under of
                                  each crossing, the cable's centre line (m, so labels can be
@@ -23,6 +24,10 @@ makes its held-out states: the initial state or, for that share of the seeds, th
 one random primitive executed once, refused or not (a chain retries a refused one, so its
 states hold more loosened knots). Such frames, on training seeds, calibrate scores for the
 states the evaluation meets.
+
+Each knot's `box`, the one the trainers learn, is drawn round its whole arc; `--relabel DIR
+--knot-boxes crossings` makes it the box round the knot's own crossings in every frame (the
+frame's `knot_boxes` says which), and the trainers record which in their weights.
 
 World seeds are S, S+1, ... and must stay below 1,000,000 (seeds from 1,000,000 up are kept
 for evaluation). The same arguments give the same data.
@@ -89,36 +94,48 @@ def pinhole(intrinsics, world_from_camera):
     return project
 
 
-def label(points: np.ndarray, project, width: int, height: int, mm_per_px: float) -> tuple[dict, object]:
+def label(points: np.ndarray, project, width: int, height: int, mm_per_px: float,
+          knot_boxes: str = "arc") -> tuple[dict, object]:
     """Everything a frame's labels need, from the ground truth of the cable's centre line
-    (`project`: world points to the frame's pixels, `mm_per_px` its scale at the table)."""
+    (`project`: world points to the frame's pixels, `mm_per_px` its scale at the table). Each
+    knot has both boxes (services/world/truth.py KNOT_BOXES: `box_arc`, `box_crossings`) and
+    `box`, the one of the kind `knot_boxes` that the trainers learn."""
     from services.world import truth as world_truth
 
     P = np.asarray(points, float)
     tr = world_truth.analyse(P)
     size = (width, height)
-    gt = world_truth.ground_truth(P, project=project, image_size=size, truth=tr)
+    gt = world_truth.ground_truth(P, project=project, image_size=size, truth=tr, knot_boxes=knot_boxes)
     cl = world_truth.centerline_labels(P, project, size)
+    uv = np.asarray(project(P), float)
     eps = []
     for px, vis in zip(gt.endpoints_px, gt.endpoints_visible):
         h = ENDPOINT_BOX_MM / mm_per_px / 2
         eps.append({"px": list(px), "visible": bool(vis), "box": [px[0] - h, px[1] - h, px[0] + h, px[1] + h]})
     knots = []
     for ki, kt in zip(tr.knot_list, gt.knot_list):
-        knots.append({"box": list(kt.box_px), "arc": [int(ki.arc[0]), int(ki.arc[1])], "kind": kt.kind,
+        knots.append({"box": list(kt.box_px), **{f"box_{kind}": list(world_truth.knot_box_of(uv, ki, kind))
+                                                  for kind in world_truth.KNOT_BOXES},
+                      "arc": [int(ki.arc[0]), int(ki.arc[1])], "kind": kt.kind,
                       "cage_px": list(kt.cage_px), "pinch_px": list(kt.pinch_px),
                       "cage": list(kt.cage), "pinch": list(kt.pinch), "endpoint": ki.endpoint,
                       "adjacent": list(ki.adjacent), "tail_length_m": ki.tail_length_m,
                       "oracle": ki.oracle is not None})
-    return {"knots": knots, "endpoints": eps, "n_knots": gt.knots, "knots_agreed": gt.knots_agreed,
+    return {"knots": knots, "knot_boxes": knot_boxes, "endpoints": eps, "n_knots": gt.knots, "knots_agreed": gt.knots_agreed,
             "outside_workspace": gt.outside_workspace,
             "centerline": np.round(cl["pixels"], 2).tolist(), "centerline_visible": cl["visible"].tolist(),
             "crossings": cl["crossings"]}, tr
 
 
-def relabel(folder: str, progress: bool = True) -> int:
+def relabel(folder: str, progress: bool = True, knot_boxes: str | None = None) -> int:
     """Derive every label of a datagen folder again from its stored centre lines and cameras
-    (after the ground truth's rules change), rewriting labels.jsonl and annotations.json."""
+    (after the ground truth's rules change), rewriting labels.jsonl and annotations.json; with
+    `knot_boxes` (services/world/truth.py KNOT_BOXES), each knot's `box` is of that kind, else
+    of the kind each frame had (arc for frames labelled before there was a choice)."""
+    from services.world.truth import KNOT_BOXES
+
+    if knot_boxes is not None and knot_boxes not in KNOT_BOXES:
+        raise ValueError(f"knot boxes are {' or '.join(KNOT_BOXES)}, not {knot_boxes!r}")
     root = Path(folder)
     lines = (root / "labels.jsonl").read_text().splitlines()
     coco = empty_coco()
@@ -131,7 +148,7 @@ def relabel(folder: str, progress: bool = True) -> int:
     for line in it:
         s = json.loads(line)
         lab, _ = label(np.asarray(s["cable"]), pinhole(s["intrinsics"], s["camera_pose"]), s["width"], s["height"],
-                       s.get("mm_per_px", 2.55))
+                       s.get("mm_per_px", 2.55), knot_boxes or s.get("knot_boxes", "arc"))
         s |= lab
         out.append(json.dumps(s, default=_jsonable))
         _add_coco(coco, s)
@@ -397,6 +414,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--n", type=int, help="number of frames")
     p.add_argument("--seed", type=int, help="first world seed (all seeds stay below 1,000,000)")
     p.add_argument("--out", help="output folder")
+    p.add_argument("--knot-boxes", choices=("arc", "crossings"), default=None,
+                   help="with --relabel: each knot's training box round its whole arc or round its own crossings "
+                        "(every label holds both; default: as the folder was labelled, arc when made)")
     p.add_argument("--relabel", metavar="DIR", default=None,
                    help="instead: derive the labels of an existing folder again from its stored centre lines")
     p.add_argument("--from-recordings", nargs="+", metavar="MCAP", default=None,
@@ -419,8 +439,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.relabel:
-        print(json.dumps({"relabelled": relabel(args.relabel)}))
+        print(json.dumps({"relabelled": relabel(args.relabel, knot_boxes=args.knot_boxes)}))
         return 0
+    if args.knot_boxes:
+        print("sgtm datagen: --knot-boxes goes with --relabel DIR (frames are made with both boxes, `box` the arc's)",
+              file=sys.stderr)
+        return 2
     if args.from_recordings:
         if not args.out:
             print("sgtm datagen --from-recordings: --out is required", file=sys.stderr)

@@ -398,6 +398,36 @@ def world_version() -> str:
     return h.hexdigest()[:12]
 
 
+def detector_knot_boxes(weights: str | None) -> str:
+    """What the detector's knot boxes are drawn round (its training frames' kind,
+    services/world/truth.py KNOT_BOXES); "arc" for weights trained before there was a choice."""
+    from pathlib import Path
+
+    from services.detection import model as detection_model
+
+    _, _, meta = detection_model.load(Path(weights) if weights else detection_model.WEIGHTS)
+    return meta.get("knot_boxes", "arc")
+
+
+def with_knot_boxes(scenes: list[Scene], kind: str) -> list[Scene]:
+    """The scenes with their true knot boxes of `kind`, from their centre lines' pixels (the
+    scenes are made with the arc's)."""
+    import dataclasses
+
+    from msgspec.structs import replace
+
+    from services.world.truth import knot_box_of
+
+    if kind == "arc":
+        return scenes
+    out = []
+    for sc in scenes:
+        knots = [replace(k, box_px=knot_box_of(sc.centerline_px, ki, kind))
+                 for k, ki in zip(sc.truth.knot_list, sc.analysis.knot_list)]
+        out.append(dataclasses.replace(sc, truth=replace(sc.truth, knot_list=knots)))
+    return out
+
+
 def cached_scenes(path: str | None, n: int, seed: int, width: int, height: int, jobs: int = 1) -> list[Scene]:
     """make_scenes, kept in `path` (a pickle this command wrote) and read back when it was made
     with the same n, seed and frame size by the same world code."""
@@ -432,6 +462,9 @@ def add_parser(sub) -> None:
     q.add_argument("--verifier", action="store_true", help="the detection service scores knot boxes by the knot verifier")
     q.add_argument("--possible-floor", type=float, default=None, metavar="SCORE",
                    help="the detection service's possible-knot floor: a knot trace through a possible knot is uncertain")
+    q.add_argument("--knot-boxes", choices=("arc", "crossings"), default=None,
+                   help="true knot boxes round the knot's whole arc or its own crossings (default: what the "
+                        "detector's weights learned)")
     q.add_argument("--cagepinch-weights", default=None)
     q.add_argument("--kappa", type=float, default=None)
     q.add_argument("--scenes", default=None, metavar="FILE",
@@ -453,7 +486,9 @@ def run(args) -> int:
     interrupt_on_sigterm()  # a `kill` stops the services this starts too, as Ctrl-C does
     try:
         scenes = cached_scenes(args.scenes, args.n, args.seed, args.width, args.height, args.jobs)
-    except ValueError as e:
+        knot_boxes = args.knot_boxes or detector_knot_boxes(args.detection_weights)
+        scenes = with_knot_boxes(scenes, knot_boxes)
+    except (ValueError, OSError) as e:
         print(f"sgtm eval perception: {e}", file=sys.stderr)
         return 2
     endpoint = free_endpoint()
@@ -473,6 +508,6 @@ def run(args) -> int:
         return 130
     finally:
         stop_services(procs)
-    d |= {"n": args.n, "seed": args.seed}
+    d |= {"n": args.n, "seed": args.seed, "knot_boxes": knot_boxes}
     print(json.dumps(d)) if args.json else print_table(d)
     return 0

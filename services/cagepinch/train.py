@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 
 from services.cagepinch import model as cagepinch_model
-from services.nets.datasets import load_split, read_frame, sample_mm_per_px, working_scale_of
+from services.nets.datasets import knot_boxes_of, load_split, read_frame, sample_mm_per_px, working_scale_of
 from services.nets import frame_maps, set_threads
 from services.nets.training import checkpoint_path, cosine_with_warmup, load_checkpoint, save_checkpoint, split_held_out
 from services.nets.training import step as train_step
@@ -180,6 +180,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     set_threads(threads)
     t0 = time.time()
     tr, va = split_held_out(load_split(data), load_split(val) if val else [], tuple(hold_out))
+    knot_boxes = knot_boxes_of(tr + va)  # the crops are round the knot boxes: the detector's kind at run time
     mm = working_scale_of(tr)  # None: frames of the first camera, as rendered
     tr_ex, va_ex = knot_examples(tr, height_ref, mm), knot_examples(va, height_ref, mm)
     if not tr_ex:
@@ -212,7 +213,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
             "members": members, "seconds": round(time.time() - t0), "kappa_paper": cagepinch_model.PAPER_KAPPA, "kappa_calibrated": kappa_cal,
             "val_cage_px_median": float(np.median([e[0] for e in errs])) if errs else None,
             "val_pinch_px_median": float(np.median([e[1] for e in errs])) if errs else None, "height_ref": height_ref,
-            "mm_per_px": mm}
+            "mm_per_px": mm, "knot_boxes": knot_boxes}
     cagepinch_model.save(nets, out, cagepinch_model.PAPER_KAPPA, meta, height_ref, mm)
     checkpoint_path(out).unlink(missing_ok=True)
     print(json.dumps(meta, indent=2))

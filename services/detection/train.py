@@ -25,7 +25,7 @@ from services.detection import model as detection_model
 from services.vision.boxes import iou
 from services.detection.knotfilter import kept_knots
 from services.nets import HEIGHT_REFS, set_threads
-from services.nets.datasets import at_scale, load_split, read_frame, sample_mm_per_px, working_scale_of
+from services.nets.datasets import at_scale, knot_boxes_of, load_split, read_frame, sample_mm_per_px, working_scale_of
 from services.nets.training import (CHECKPOINT_EVERY, checkpoint_path, cosine_with_warmup, load_checkpoint,
                                     save_checkpoint, split_held_out)
 from services.nets.training import step as train_step
@@ -316,6 +316,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     train_s, val_s = split_held_out(load_split(data), load_split(val) if val else [], tuple(hold_out))
+    knot_boxes = knot_boxes_of(train_s + val_s)  # what a knot box is round: one kind, learned and judged
     if mm_per_px is not None:  # a detector that works coarser than the frames were made
         if not mm_per_px > 0:
             raise ValueError(f"--mm-per-px is a scale in millimetres per pixel, not {mm_per_px}")
@@ -369,7 +370,7 @@ def train(data: str | list[str], val: str | list[str] | None, out: Path, steps: 
             "calibrated_on_kept_boxes": calibrate_kept, "cumulative_at": cumulative_at,
             "cumulative_classes": list(cumulative_classes) if cumulative_at is not None else None, "added_stage": add_stage or None,
             "added_blocks": list(add_blocks) or None, "widths": list(model.cfg.widths), "depths": list(model.cfg.depths),
-            "height_ref": model.cfg.height_ref, "mm_per_px": model.cfg.mm_per_px}
+            "height_ref": model.cfg.height_ref, "mm_per_px": model.cfg.mm_per_px, "knot_boxes": knot_boxes}
     if init and not steps:  # calibrated again: keep how the weights were trained
         meta["trained"] = init_meta.get("trained", init_meta)
     elif init:  # trained on: keep how the weights it started from were made

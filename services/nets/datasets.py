@@ -24,6 +24,18 @@ def load_split(folders: str | list[str]) -> list[dict]:
     return out
 
 
+def knot_boxes_of(samples: list[dict]) -> str:
+    """What the frames' knot boxes are drawn round (services/world/truth.py KNOT_BOXES): "arc"
+    for frames labelled before there was a choice. ValueError for frames of both kinds: a
+    network learns one (`sgtm datagen --relabel DIR --knot-boxes KIND` makes a folder one)."""
+    kinds = sorted({s.get("knot_boxes", "arc") for s in samples})
+    if len(kinds) > 1:
+        folders = sorted({s.get("_root", "?") for s in samples if s.get("knot_boxes", "arc") != kinds[0]})
+        raise ValueError(f"frames with knot boxes round {' and round '.join(kinds)} (those of {', '.join(folders)} "
+                         f"are not {kinds[0]}): relabel them alike with `sgtm datagen --relabel DIR --knot-boxes KIND`")
+    return kinds[0] if kinds else "arc"
+
+
 LEGACY_MM_PER_PX = 2.55  # frames of the first, far-away camera at 640 px width, whose labels record no scale
 
 

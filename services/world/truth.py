@@ -95,6 +95,9 @@ INSIDE_FALLBACK = ("far", "tail")
 PINCH_SEARCH = 0.08     # m of loop searched either way for a clear pinch point
 BOX_PAD_PX = 6.0        # knot boxes: padding in pixels (plus BOX_PAD_FRAC of the size)
 BOX_PAD_FRAC = 0.1
+# what a knot's box is drawn round: its whole arc (the knot's minimal closed sub-curve), or
+# its own crossings, which a loose knot's arc box leaves mostly empty loop round (docs/perception.md)
+KNOT_BOXES = ("arc", "crossings")
 OFF_TABLE_Z = -0.01     # below this the cable has slid off the table top
 
 
@@ -388,25 +391,54 @@ def _inside(px: np.ndarray, image_size) -> np.ndarray:
     return (px[:, 0] >= -0.5) & (px[:, 0] <= W - 0.5) & (px[:, 1] >= -0.5) & (px[:, 1] <= H - 0.5)
 
 
-def knot_box(points: np.ndarray, arc, project: Callable) -> tuple[float, float, float, float]:
-    """Pixel box (x0, y0, x1, y1) round the knot's arc vertices, padded by BOX_PAD_PX plus
+def padded_box(uv) -> tuple[float, float, float, float]:
+    """Pixel box (x0, y0, x1, y1) round the pixels `uv` (K, 2), padded by BOX_PAD_PX plus
     BOX_PAD_FRAC of its larger side."""
-    uv = np.asarray(project(np.asarray(points)[arc[0]: arc[1] + 1]), float)
+    uv = np.atleast_2d(np.asarray(uv, float))
     lo, hi = uv.min(0), uv.max(0)
     pad = BOX_PAD_PX + BOX_PAD_FRAC * float((hi - lo).max())
     return (float(lo[0] - pad), float(lo[1] - pad), float(hi[0] + pad), float(hi[1] + pad))
 
 
+def knot_box(points: np.ndarray, arc, project: Callable) -> tuple[float, float, float, float]:
+    """Pixel box round the knot's arc vertices (`padded_box`)."""
+    return padded_box(project(np.asarray(points)[arc[0]: arc[1] + 1]))
+
+
+def crossing_box_px(centerline_px: np.ndarray, crossings) -> tuple[float, float, float, float] | None:
+    """Pixel box round a knot's own crossings (`padded_box`): their points on the over strand,
+    at the vertex parameters s_over of `crossings` ((s_over, s_under) pairs, KnotInfo.crossings),
+    interpolated along the centre line's pixels (K, 2); None for a knot without one."""
+    if not len(crossings):
+        return None
+    uv = np.asarray(centerline_px, float)
+    s = np.array([c[0] for c in crossings], float)
+    i = np.clip(np.floor(s).astype(int), 0, len(uv) - 2)
+    f = (s - i)[:, None]
+    return padded_box(uv[i] * (1 - f) + uv[i + 1] * f)
+
+
+def knot_box_of(centerline_px: np.ndarray, knot: KnotInfo, kind: str = "arc") -> tuple[float, float, float, float]:
+    """The knot's pixel box of `kind` (KNOT_BOXES), from the centre line's pixels; a knot
+    without a crossing of its own keeps its arc's box."""
+    if kind not in KNOT_BOXES:
+        raise ValueError(f"knot boxes are {' or '.join(KNOT_BOXES)}, not {kind!r}")
+    arc_box = padded_box(np.asarray(centerline_px)[knot.arc[0]: knot.arc[1] + 1])
+    return (crossing_box_px(centerline_px, knot.crossings) or arc_box) if kind == "crossings" else arc_box
+
+
 def ground_truth(points: np.ndarray, *, project: Callable | None = None, image_size=None,
-                 seq: int = 0, sim_time_s: float = 0.0, truth: Truth | None = None):
+                 seq: int = 0, sim_time_s: float = 0.0, truth: Truth | None = None, knot_boxes: str = "arc"):
     """The GroundTruth message of the centre line. With `project` (world (K, 3) -> pixels
     (K, 2)) and `image_size` (W, H), also the pixel fields: endpoint pixels and visibility
-    (inside the image and on the table), knot boxes, cage and pinch pixels. A knot not
-    adjacent to an endpoint gets its arc's middle point for cage and pinch (no oracle)."""
+    (inside the image and on the table), knot boxes (of the kind `knot_boxes`, KNOT_BOXES),
+    cage and pinch pixels. A knot not adjacent to an endpoint gets its arc's middle point for
+    cage and pinch (no oracle)."""
     from schemas.messages import GroundTruth, KnotTruth
 
     tr = analyse(points) if truth is None else truth
     P = np.asarray(points, float)
+    uv = np.asarray(project(P), float) if project is not None else None
     knots = []
     for ki in tr.knot_list:
         if ki.oracle is not None:
@@ -416,7 +448,7 @@ def ground_truth(points: np.ndarray, *, project: Callable | None = None, image_s
         kw = {}
         if project is not None:
             c_px, p_px = np.asarray(project(np.stack([cage, pinch])), float)
-            kw = {"box_px": knot_box(P, ki.arc, project), "cage_px": (float(c_px[0]), float(c_px[1])),
+            kw = {"box_px": knot_box_of(uv, ki, knot_boxes), "cage_px": (float(c_px[0]), float(c_px[1])),
                   "pinch_px": (float(p_px[0]), float(p_px[1]))}
         kind = ki.kind if ki.kind in ("overhand", "figure8") else "other"
         knots.append(KnotTruth(kind=kind, arc=ki.arc, cage=tuple(map(float, cage)),

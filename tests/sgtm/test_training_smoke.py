@@ -236,3 +236,56 @@ def test_training_resumes_from_its_checkpoint_to_the_same_weights(tiny_data, tmp
     assert not training.checkpoint_path(resumed).exists()
     a, b = (load_file(p) for p in (straight, resumed))
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_knot_boxes_round_the_crossings_are_relabelled_learned_recorded_and_judged(tiny_data, tmp_path):
+    """Every label holds both knot boxes; `--relabel --knot-boxes crossings` makes `box` the one
+    round the knot's own crossings (inside the arc's), the trainer records which kind it learned
+    and refuses frames of both, and the evaluation's true boxes follow the kind."""
+    import shutil
+
+    from services.detection import model as detection_model
+    from services.world import truth as world_truth
+    from sgtm.datagen import pinhole
+    from sgtm.eval_perception import Scene, with_knot_boxes
+
+    arc = [json.loads(x) for x in (tiny_data / "labels.jsonl").read_text().splitlines()]
+    assert all(s["knot_boxes"] == "arc" and all(k["box"] == k["box_arc"] for k in s["knots"]) for s in arc)
+    cross = tmp_path / "cross"
+    shutil.copytree(tiny_data, cross)
+    p = subprocess.run([PY, "-m", "sgtm", "datagen", "--relabel", str(cross), "--knot-boxes", "crossings"], cwd=REPO,
+                       capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    labels = [json.loads(x) for x in (cross / "labels.jsonl").read_text().splitlines()]
+    knots = [k for s in labels for k in s["knots"]]
+    assert knots and all(s["knot_boxes"] == "crossings" for s in labels)
+    for k in knots:
+        a, c = k["box_arc"], k["box_crossings"]
+        assert k["box"] == c and a[0] <= c[0] and a[1] <= c[1] and c[2] <= a[2] and c[3] <= a[3]
+    coco = json.loads((cross / "annotations.json").read_text())
+    assert [a["bbox"][2] for a in coco["annotations"] if a["category_id"] == 2] == [
+        k["box_crossings"][2] - k["box_crossings"][0] for k in knots]
+    # relabelled again without --knot-boxes, each frame keeps its kind
+    p = subprocess.run([PY, "-m", "sgtm", "datagen", "--relabel", str(cross)], cwd=REPO, capture_output=True, text=True,
+                       timeout=600)
+    assert p.returncode == 0 and json.loads((cross / "labels.jsonl").read_text().splitlines()[0])["knot_boxes"] == "crossings"
+    p = subprocess.run([PY, "-m", "sgtm", "datagen", "--n", "1", "--seed", "8", "--out", str(tmp_path / "x"),
+                        "--knot-boxes", "crossings"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "goes with --relabel" in p.stderr
+    det = tmp_path / "det.safetensors"
+    p = subprocess.run([PY, "-m", "sgtm", "train", "detection", "--data", str(cross), "--steps", "1", "--batch", "2",
+                        "--crop", "128", "--out", str(det)], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert detection_model.load(det)[2]["knot_boxes"] == "crossings"
+    p = subprocess.run([PY, "-m", "sgtm", "train", "detection", "--data", str(cross), str(tiny_data), "--steps", "1",
+                        "--out", str(tmp_path / "mixed.safetensors")], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 2 and "relabel them alike" in p.stderr
+    # the evaluation's truth: the scene's boxes become the crossings' boxes the labels hold
+    s = labels[0]
+    P, project = np.asarray(s["cable"]), pinhole(s["intrinsics"], s["camera_pose"])
+    tr = world_truth.analyse(P)
+    gt = world_truth.ground_truth(P, project=project, image_size=(s["width"], s["height"]), truth=tr)
+    sc = Scene(1, s["seed"], None, gt, tr, np.asarray(project(P)), {})
+    (got,) = with_knot_boxes([sc], "crossings")
+    assert [list(k.box_px) for k in got.truth.knot_list] == [k["box_crossings"] for k in s["knots"]]
+    assert with_knot_boxes([sc], "arc")[0].truth.knot_list[0].box_px == gt.knot_list[0].box_px == tuple(s["knots"][0]["box_arc"])
