@@ -400,11 +400,6 @@ def padded_box(uv) -> tuple[float, float, float, float]:
     return (float(lo[0] - pad), float(lo[1] - pad), float(hi[0] + pad), float(hi[1] + pad))
 
 
-def knot_box(points: np.ndarray, arc, project: Callable) -> tuple[float, float, float, float]:
-    """Pixel box round the knot's arc vertices (`padded_box`)."""
-    return padded_box(project(np.asarray(points)[arc[0]: arc[1] + 1]))
-
-
 def crossing_box_px(centerline_px: np.ndarray, crossings) -> tuple[float, float, float, float] | None:
     """Pixel box round a knot's own crossings (`padded_box`): their points on the over strand,
     at the vertex parameters s_over of `crossings` ((s_over, s_under) pairs, KnotInfo.crossings),
